@@ -8,3 +8,7 @@ from .robot import Robot, RobotError
 
 __all__ = ["Robot", "RobotError"]
 __version__ = "0.1.0"
+
+from .simulate import SimulationResult, simulate  # noqa: E402
+
+__all__ += ["SimulationResult", "simulate"]

@@ -49,8 +49,11 @@ def contact_forces(robot: Robot, gamma) -> np.ndarray:
 
 
 def internal_projector(a: np.ndarray) -> np.ndarray:
-    """I - A A^+: projects contact forces onto the internal (squeezing) subspace, dimension 2N - 3."""
-    return np.eye(a.shape[0]) - a @ np.linalg.pinv(a)
+    """I - A A^+: projects contact forces onto the internal (squeezing) subspace, dimension 2N - 3.
+
+    A has full column rank for every steer configuration of a valid robot, so A^+ = (A^T A)^-1 A^T.
+    """
+    return np.eye(a.shape[0]) - a @ np.linalg.solve(a.T @ a, a.T)
 
 
 def internal_forces(robot: Robot, phi, gamma) -> np.ndarray:

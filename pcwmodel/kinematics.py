@@ -35,10 +35,13 @@ def wheel_frames(robot: Robot, phi: np.ndarray):
     """
     psi = robot.beta - phi
     c, s = np.cos(psi), np.sin(psi)
-    x_c = np.column_stack([-s, c])
-    y_c = np.column_stack([-c, -s])
-    p_c = robot.steer_axes + robot.b[:, None] * np.column_stack([c, s])
-    t_c = np.column_stack([-p_c[:, 1], p_c[:, 0]])
+    n = robot.n
+    x_c, y_c, p_c, t_c = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
+    x_c[:, 0], x_c[:, 1] = -s, c
+    y_c[:, 0], y_c[:, 1] = -c, -s
+    axes = robot.steer_axes
+    p_c[:, 0], p_c[:, 1] = axes[:, 0] + robot.b * c, axes[:, 1] + robot.b * s
+    t_c[:, 0], t_c[:, 1] = -p_c[:, 1], p_c[:, 0]
     return x_c, y_c, p_c, t_c
 
 
@@ -47,12 +50,12 @@ def constraint_matrix(robot: Robot, phi: np.ndarray) -> np.ndarray:
 
     Closed forms: x_C . t_C = h cos(phi) + b and y_C . t_C = h sin(phi).
     """
-    x_c, y_c, _, _ = wheel_frames(robot, phi)
-    n = robot.n
-    a = np.empty((2 * n, 3))
-    a[0::2, :2] = x_c
+    psi = robot.beta - phi
+    c, s = np.cos(psi), np.sin(psi)
+    a = np.empty((2 * robot.n, 3))
+    a[0::2, 0], a[0::2, 1] = -s, c
     a[0::2, 2] = robot.h * np.cos(phi) + robot.b
-    a[1::2, :2] = y_c
+    a[1::2, 0], a[1::2, 1] = -c, -s
     a[1::2, 2] = robot.h * np.sin(phi)
     return a
 

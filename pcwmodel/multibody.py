@@ -75,11 +75,16 @@ class Model:
         m[self.ks, self.ks] = mf * self.ell ** 2 + i_f + robot.steer_rotor_inertia
         m[self.kd, self.kd] = robot.wheel_inertia
         self.m_const = m
+        cols = np.concatenate([[2, 2, 2], self.ks, self.ks, self.ks])
+        rows = np.concatenate([[0, 1, 2], np.zeros(n, int), np.ones(n, int), np.full(n, 2)])
+        self.m_upper, self.m_lower = rows * size + cols, cols * size + rows
         self.m22_const = robot.chassis_inertia + m0 * (self.zc0 @ self.zc0) + n * i_f
         g = np.zeros((2 * n, size))
         g[self.rows_x, self.ks] = -robot.b
         g[self.rows_y, self.kd] = -robot.r
         self.g_const = g
+        rx, ry = self.rows_x, self.rows_y
+        self.g_index = np.concatenate([rx * size, rx * size + 1, rx * size + 2, ry * size, ry * size + 1, ry * size + 2])
 
     def terms(self, phi: np.ndarray, u: np.ndarray | None = None):
         """M (n_u, n_u), c (n_u,) (zero if ``u`` is None) and G (2N, n_u) at steer angles ``phi``."""
@@ -93,12 +98,11 @@ class Model:
         spx, spy = -ell * xcx, -ell * xcy  # ... per unit phi_dot
 
         m = self.m_const.copy()
-        m[0, 2] = m[2, 0] = m0 * self.zc0[0] + mf * swx.sum()
-        m[1, 2] = m[2, 1] = m0 * self.zc0[1] + mf * swy.sum()
-        m[2, 2] = self.m22_const + mf * (swx @ swx + swy @ swy)
-        m[0, ks] = m[ks, 0] = mf * spx
-        m[1, ks] = m[ks, 1] = mf * spy
-        m[2, ks] = m[ks, 2] = mf * (spx * swx + spy * swy) - i_f
+        top = np.concatenate([[m0 * self.zc0[0] + mf * swx.sum(), m0 * self.zc0[1] + mf * swy.sum(),
+                               self.m22_const + mf * (swx @ swx + swy @ swy)],
+                              mf * spx, mf * spy, mf * (spx * swx + spy * swy) - i_f])
+        m.flat[self.m_upper] = top  # the configuration-dependent entries, placed symmetrically
+        m.flat[self.m_lower] = top
 
         c = np.zeros(self.layout.size)
         if u is not None:
@@ -120,9 +124,7 @@ class Model:
         pcx, pcy = self.hx + r.b * cp, self.hy + r.b * sp
         tcx, tcy = -pcy, pcx
         g = self.g_const.copy()
-        rx, ry = self.rows_x, self.rows_y
-        g[rx, 0], g[rx, 1], g[rx, 2] = xcx, xcy, xcx * tcx + xcy * tcy
-        g[ry, 0], g[ry, 1], g[ry, 2] = ycx, ycy, ycx * tcx + ycy * tcy
+        g.flat[self.g_index] = np.concatenate([xcx, xcy, xcx * tcx + xcy * tcy, ycx, ycy, ycx * tcx + ycy * tcy])
         return m, c, g
 
 

@@ -71,11 +71,13 @@ class Plant:
     The plant owns only constants derived from the robot; the state is passed in and a new one returned.
     """
 
-    def __init__(self, robot: Robot, step_s: float = 1e-3, tolerance: float = 1e-10, max_iterations: int = 30):
+    def __init__(self, robot: Robot, step_s: float = 1e-3, tolerance: float = 1e-9, max_iterations: int = 30):
         if not (np.isfinite(step_s) and step_s > 0):
             raise PlantError(f"step_s: must be a positive number of seconds, got {step_s!r}")
         self.robot, self.h = robot, float(step_s)
         self.tolerance, self.max_iterations = tolerance, max_iterations
+        # Newton steps smaller than this (m/s, rad/s) are taken without a line search: far below eps and w0.
+        self.trust_step = 0.02 * min(robot.eps, robot.coulomb_smoothing)
         self.layout = lay = Layout(robot.n)
         self.mu_n = robot.mu * robot.normal_load
         n = robot.n
@@ -151,19 +153,32 @@ class Plant:
 
         u = u_n.copy()
         sx, sy = gx @ u, gy @ u
-        phi_u = objective(u, sx, sy)
+        phi_u = None  # evaluated only when a line search needs it
+        # Convergence: the diagonally scaled gradient |grad_j| / M_jj bounds the remaining Newton step
+        # (the Hessian's diagonal is at least M's), so it is tested before paying for a Hessian.
+        inv_diag_m = 1.0 / np.diag(m)
         iterations = 0
         for iterations in range(1, self.max_iterations + 1):
-            rho2 = sx * sx + sy * sy + eps2
-            rho = np.sqrt(rho2)
+            rho = np.sqrt(sx * sx + sy * sy + eps2)
             k = mu_n / rho
             th = np.tanh(u / w0)
             grad = m @ (u - u_n) - h * q0 + h * ((k * sx) @ gx + (k * sy) @ gy + visc * u + coul * th)
+            if iterations > 1 and (np.abs(grad) * inv_diag_m).max() < self.tolerance * (1.0 + np.abs(u).max()):
+                iterations -= 1  # count Newton solves
+                break
             # Hessian of the tyre term: G^T blockdiag(k_i (I - s_i s_i^T / rho_i^2)) G.
             gs = (np.sqrt(k) / rho)[:, None] * (sx[:, None] * gx + sy[:, None] * gy)
             hess = m + h * ((gx.T * k) @ gx + (gy.T * k) @ gy - gs.T @ gs)
             hess[self._diag] += h * (visc + coul * (1.0 - th * th) / w0)
             d = np.linalg.solve(hess, -grad)
+            if np.abs(d).max() < self.trust_step:
+                # Inside the quadratic region (steps far below eps and w0): take the full Newton step.
+                u = u + d
+                sx, sy = gx @ u, gy @ u
+                phi_u = None
+                continue
+            if phi_u is None:
+                phi_u = objective(u, sx, sy)
             slope = grad @ d
             alpha = 1.0
             while True:  # Armijo backtracking; Phi is strictly convex so this terminates
@@ -174,8 +189,6 @@ class Plant:
                     break
                 alpha *= 0.5
             u, phi_u, sx, sy = u_try, phi_try, sx_t, sy_t
-            if np.max(np.abs(alpha * d)) < self.tolerance * (1.0 + np.max(np.abs(u))):
-                break
 
         s = np.column_stack([sx, sy])
         f = -(mu_n / np.sqrt(sx * sx + sy * sy + eps2))[:, None] * s

@@ -90,6 +90,9 @@ class Robot:
             raise RobotError(f"chassis.cg_m: expected [x, y], got {self.chassis_cg!r}")
         cg.setflags(write=False)
         object.__setattr__(self, "chassis_cg", cg)
+        axes = np.column_stack([self.h * np.cos(self.beta), self.h * np.sin(self.beta)])
+        axes.setflags(write=False)
+        object.__setattr__(self, "_axes", axes)
         self._validate()
 
     # --- validation -------------------------------------------------------------------------------
@@ -157,7 +160,7 @@ class Robot:
     @property
     def steer_axes(self) -> np.ndarray:
         """(N, 2) steer-axis positions h_i [cos beta_i, sin beta_i] in B (m)."""
-        return np.column_stack([self.h * np.cos(self.beta), self.h * np.sin(self.beta)])
+        return self._axes
 
     @property
     def total_mass(self) -> float:

@@ -61,6 +61,7 @@ class StepInfo:
     slip: np.ndarray          # (N, 2) slip velocity of each contact point in its C frame (m/s)
     contact_force: np.ndarray  # (N, 2) floor force on each wheel in its C frame (N)
     slip_power: float         # sum -f . s >= 0 (W)
+    internal_slip_power: float  # the part of slip_power from wheels disagreeing, -f_int . s_int (W)
     friction_power: float     # power dissipated in joint friction and rolling resistance (W)
     iterations: int           # Newton iterations used
 
@@ -196,6 +197,13 @@ class Plant:
         q[0:3] = se2_step(state.q[0:3], h * u[0:3])
         q[3:] += h * u[3:]
         friction_power = float(visc @ (u * u) + coul @ (u * np.tanh(u / w0)))
-        info = StepInfo(torque=gamma, slip=s, contact_force=f, slip_power=float(-(f * s).sum()),
-                        friction_power=friction_power, iterations=iterations)
+        # Split the slip into a rigid part (range of A: all wheels agree on one base-motion error) and an
+        # internal part (I - A A^+: wheels disagree); the two are orthogonal, so the powers add up exactly.
+        a = g[:, 0:3]
+        s_flat, f_flat = s.ravel(), f.ravel()
+        s_int = s_flat - a @ np.linalg.solve(a.T @ a, a.T @ s_flat)
+        f_int = f_flat - a @ np.linalg.solve(a.T @ a, a.T @ f_flat)
+        info = StepInfo(torque=gamma, slip=s, contact_force=f, slip_power=float(-(f_flat @ s_flat)),
+                        internal_slip_power=float(-(f_int @ s_int)), friction_power=friction_power,
+                        iterations=iterations)
         return PlantState(q, u, state.t + h), info

@@ -122,7 +122,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         ("joint_rate_measured", (2 * n,)), ("steer", (n,)), ("slip", (n, 2)), ("contact_force", (n, 2)),
         ("internal_force", ()), ("force_command", (3,)))}
     pending = [np.zeros(2 * n) for _ in range(delay_periods)]
-    slip_energy = friction_energy = 0.0
+    slip_energy = internal_slip_energy = friction_energy = 0.0
     internal_sq = 0.0
     iterations = []
     ticks = range(steps)
@@ -153,6 +153,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         for _ in range(ratio):
             state, info = plant.step(state, held)
             slip_energy += info.slip_power * plant_step_s
+            internal_slip_energy += info.internal_slip_power * plant_step_s
             friction_energy += info.friction_power * plant_step_s
             iterations.append(info.iterations)
         rec["slip"][k] = info.slip
@@ -174,6 +175,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         "torque_spread_nm": {"drive": float(np.mean(np.std(drive, axis=1))), "steer": float(np.mean(np.std(steer, axis=1)))},
         "torque_rms_nm": {"drive": float(np.sqrt(np.mean(drive ** 2))), "steer": float(np.sqrt(np.mean(steer ** 2)))},
         "slip_energy_j": float(slip_energy),
+        "internal_slip_energy_j": float(internal_slip_energy),
         "joint_friction_energy_j": float(friction_energy),
         "internal_force_rms_n": float(np.sqrt(internal_sq / steps)),
         "slip_speed_peak_mps": float(np.max(np.linalg.norm(rec["slip"], axis=2))),

@@ -1,0 +1,256 @@
+"""Plant (SPEC section 5): conservation, dissipation, the rigid limit, sensors, caster stability (SPEC 1)."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from pcwmodel import distribution as ds
+from pcwmodel import dynamics as dy
+from pcwmodel import kinematics as km
+from pcwmodel.multibody import Layout
+from pcwmodel.plant import Plant, PlantError
+from physics_ref import kinetic_energy_body, mass_matrix_body, rot
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def joint_rates(state, n):
+    return Layout(n).u_to_joints(state.u)
+
+
+# --- conservation -------------------------------------------------------------------------------------------
+
+
+def _free_run(robot, step, t_end, rng_seed=5):
+    rng = np.random.default_rng(rng_seed)
+    n = robot.n
+    plant = Plant(robot, step_s=step)
+    state = plant.initial_state(pose=(0.2, -0.1, 0.3), phi=rng.uniform(-np.pi, np.pi, n), nu=(0.4, -0.3, 0.8))
+    state.u[3:] += rng.normal(size=2 * n) * 2.0  # a frictionless floor: joint rates need not match IK
+    t0 = kinetic_energy_body(robot, state.phi(n), state.u)
+
+    def momentum(s):  # world linear momentum of the whole system
+        return rot(s.q[2]) @ (mass_matrix_body(robot, s.phi(n)) @ s.u)[:2]
+
+    p0 = momentum(state)
+    drift = 0.0
+    for _ in range(int(round(t_end / step))):
+        state, info = plant.step(state, np.zeros(2 * n))
+        assert np.abs(info.contact_force).max() == 0.0
+        assert info.slip_power == 0.0 and info.friction_power == 0.0
+        drift = max(drift, abs(kinetic_energy_body(robot, state.phi(n), state.u) - t0) / t0)
+    return drift, np.linalg.norm(momentum(state) - p0) / np.linalg.norm(p0)
+
+
+def test_energy_conserved_on_frictionless_floor(default_robot):
+    robot = default_robot.without_joint_friction().replace(mu=0.0)
+    d1, m1 = _free_run(robot, 1e-3, 0.2)
+    d2, m2 = _free_run(robot, 5e-4, 0.2)
+    assert d1 < 2e-3
+    assert 0.35 < d2 / d1 < 0.65  # first-order integrator: the drift halves with the step
+    # no horizontal external force: linear momentum is conserved to the same order
+    assert m1 < 1e-2
+    assert m2 < 0.7 * m1 + 1e-12
+
+
+def test_rest_stays_at_rest(default_robot):
+    plant = Plant(default_robot)
+    state = plant.initial_state(phi=default_robot.beta + 0.3)
+    for _ in range(50):
+        state, info = plant.step(state, np.zeros(8))
+    assert np.abs(state.u).max() < 1e-9
+    assert np.abs(state.q[:3]).max() < 1e-12
+
+
+def test_steady_straight_rolling_needs_no_slip(default_robot):
+    """Frictionless joints, trailing wheels, constant velocity: no force is needed, none appears."""
+    robot = default_robot.without_joint_friction()
+    plant = Plant(robot)
+    nu = np.array([0.0, 0.5, 0.0])
+    state = plant.initial_state(phi=robot.beta + np.pi / 2, nu=nu)
+    for _ in range(200):
+        state, info = plant.step(state, np.zeros(8))
+    np.testing.assert_allclose(state.nu, nu, atol=1e-9)
+    np.testing.assert_allclose(state.pose, [0.0, 0.1, 0.0], atol=1e-9)
+    assert np.abs(info.slip).max() < 1e-9
+
+
+# --- dissipation ---------------------------------------------------------------------------------------------
+
+
+def test_dissipation_never_negative_and_energy_balance(default_robot):
+    robot = default_robot
+    n = robot.n
+    plant = Plant(robot)
+    state = plant.initial_state(phi=robot.beta + np.pi / 2, nu=[0.0, 0.3, 0.0])
+    rng = np.random.default_rng(0)
+    amp, freq = rng.uniform(-3, 3, 2 * n), rng.uniform(1, 5, 2 * n)
+    t0 = kinetic_energy_body(robot, state.phi(n), state.u)
+    work = dissipated = 0.0
+    peak_slip = 0.0
+    for _ in range(400):
+        gamma = amp * np.sin(2 * np.pi * freq * state.t)
+        state, info = plant.step(state, gamma)
+        assert info.slip_power >= 0.0
+        assert info.friction_power >= 0.0
+        # the reported slip power is -f . s of the reported force and slip
+        assert info.slip_power == pytest.approx(-(info.contact_force * info.slip).sum(), rel=1e-12, abs=1e-15)
+        work += plant.h * info.torque @ joint_rates(state, n)
+        dissipated += plant.h * (info.slip_power + info.friction_power)
+        peak_slip = max(peak_slip, np.linalg.norm(info.slip, axis=1).max())
+    t1 = kinetic_energy_body(robot, state.phi(n), state.u)
+    assert dissipated > 0.5  # the run does dissipate (friction and slip)
+    assert peak_slip > 1e-4
+    # work-energy balance: T1 - T0 = W - D up to the implicit step's own (small) numerical dissipation
+    assert abs((t1 - t0) - (work - dissipated)) < 0.01 * (dissipated + abs(work))
+
+
+def test_tyre_law(default_robot):
+    """f = -mu N s / sqrt(|s|^2 + eps^2): opposes slip, bounded by mu N."""
+    plant = Plant(default_robot)
+    state = plant.initial_state(phi=default_robot.beta + np.pi / 2, nu=[0.0, 0.2, 0.0])
+    state.u[7:] += np.array([3.0, -2.0, 1.0, 0.5])  # wheels spinning faster/slower than rolling: slip
+    state, info = plant.step(state, np.zeros(8))
+    s, f = info.slip, info.contact_force
+    mun = default_robot.mu * default_robot.normal_load
+    np.testing.assert_allclose(f, -(mun / np.sqrt((s ** 2).sum(1) + default_robot.eps ** 2))[:, None] * s,
+                               rtol=1e-12)
+    assert np.all(np.linalg.norm(f, axis=1) < mun)
+    assert np.all((f * s).sum(1) < 0)
+
+
+# --- the rigid limit ----------------------------------------------------------------------------------------
+
+
+def test_slip_vanishes_as_eps_goes_to_zero(default_robot):
+    """Torques from the AOM for a constant commanded acceleration on a curving path: the plant follows the
+    rolling dynamics, and the slip it needs to transmit the forces scales with eps."""
+    base = default_robot.without_joint_friction()
+    nu0, acc = np.array([0.0, 0.3, 0.2]), np.array([0.0, 0.5, 0.3])
+    t_end = 0.3
+    # inertial acceleration fixed in B: v_B_dot = a - w z x v_B
+    expected = solve_ivp(lambda t, v: [acc[0] + v[2] * v[1], acc[1] - v[2] * v[0], acc[2]], (0, t_end), nu0,
+                         rtol=1e-10, atol=1e-12).y[:, -1]
+    peaks = []
+    for eps in (5e-3, 1e-3, 2e-4):
+        robot = base.replace(eps=eps)
+        plant = Plant(robot)
+        state = plant.initial_state(phi=km.trailing_steer(robot, nu0), nu=nu0)
+        peak = 0.0
+        for _ in range(int(round(t_end / plant.h))):
+            phi = state.phi(4)
+            force = dy.operational_force(robot, phi, state.nu, acc)
+            state, info = plant.step(state, ds.scheme2(robot, phi, force))
+            peak = max(peak, np.linalg.norm(info.slip, axis=1).max())
+        peaks.append(peak)
+        np.testing.assert_allclose(state.nu, expected, atol=3e-4)
+        # the joints still follow inverse kinematics
+        qdot = joint_rates(state, 4)
+        np.testing.assert_allclose(qdot, km.inverse(robot, state.phi(4), state.nu), atol=0.1 * eps / 0.04 + 1e-6)
+    assert peaks[0] < 5e-3  # well below the regularisation: rolling, not sliding
+    assert peaks[1] < peaks[0] / 2.5
+    assert peaks[2] < peaks[1] / 2.5
+
+
+# --- inputs and sensors ---------------------------------------------------------------------------------------
+
+
+def test_nan_torque_names_joint(default_robot):
+    plant = Plant(default_robot)
+    state = plant.initial_state()
+    for idx, kind, module in ((3, "drive", 1), (4, "steer", 2)):
+        torque = np.zeros(8)
+        torque[idx] = np.nan
+        with pytest.raises(PlantError) as info:
+            plant.step(state, torque)
+        msg = str(info.value)
+        assert f"torque[{idx}]" in msg and kind in msg and f"module {module}" in msg
+    torque = np.zeros(8)
+    torque[0] = np.inf
+    with pytest.raises(PlantError, match=r"torque\[0\]"):
+        plant.step(state, torque)
+
+
+def test_bad_plant_inputs(default_robot):
+    plant = Plant(default_robot)
+    with pytest.raises(PlantError, match="torque"):
+        plant.step(plant.initial_state(), np.zeros(7))
+    for bad in (0.0, -1e-3, np.nan):
+        with pytest.raises(PlantError, match="step_s"):
+            Plant(default_robot, step_s=bad)
+    with pytest.raises(PlantError):
+        plant.initial_state(phi=[0.0, np.nan, 0.0, 0.0])
+
+
+def test_torque_saturation(default_robot):
+    plant = Plant(default_robot)
+    lim = default_robot.torque_limit
+    state = plant.initial_state(phi=default_robot.beta + np.pi / 2)
+    raw = np.array([100.0, -100.0, 14.0, -16.0, 15.0, 1e6, -3.0, 0.0])
+    clipped = np.array([lim, -lim, 14.0, -lim, lim, lim, -3.0, 0.0])
+    s1, info1 = plant.step(state, raw)
+    s2, info2 = plant.step(state, clipped)
+    np.testing.assert_array_equal(info1.torque, clipped)
+    np.testing.assert_array_equal(s1.u, s2.u)  # what acts on the plant is the clipped torque
+    np.testing.assert_array_equal(s1.q, s2.q)
+    s3, _ = plant.step(state, clipped * 0.5)
+    assert not np.allclose(s3.u, s1.u)  # and torque does act
+
+
+def test_encoders_are_quantised(default_robot, rng):
+    plant = Plant(default_robot)
+    quantum = 2 * np.pi / 4096
+    for _ in range(20):
+        phi, rho = rng.uniform(-4, 4, 4), rng.uniform(-50, 50, 4)
+        state = plant.initial_state(phi=phi, rho=rho)
+        enc = plant.encoders(state)
+        counts = enc / quantum
+        np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+        np.testing.assert_array_less(np.abs(enc[0::2] - phi), quantum / 2 + 1e-12)  # interleaved order
+        np.testing.assert_array_less(np.abs(enc[1::2] - rho), quantum / 2 + 1e-12)
+    # resolution: a change below one count is invisible, one count is seen
+    state = plant.initial_state(phi=np.zeros(4), rho=np.zeros(4))
+    state.q[3] = 0.4 * quantum
+    assert plant.encoders(state)[0] == 0.0
+    state.q[3] = 1.0 * quantum
+    assert plant.encoders(state)[0] == pytest.approx(quantum)
+
+
+# --- caster stability (SPEC section 1) ------------------------------------------------------------------------
+
+
+def test_trailing_casters_stay_on_course(default_robot):
+    robot = default_robot
+    plant = Plant(robot)
+    perturb = np.array([0.02, -0.01, 0.015, -0.02])
+    trailing = robot.beta + np.pi / 2
+    state = plant.initial_state(phi=trailing + perturb, nu=[0.0, 0.5, 0.0])
+    for _ in range(600):
+        state, _ = plant.step(state, np.zeros(8))
+    assert abs(state.pose[0]) < 0.01        # lateral drift below 1 cm after ~0.3 m
+    assert abs(state.pose[2]) < 0.02
+    assert state.pose[1] > 0.25
+    misalignment = np.abs(wrap(state.phi(4) - trailing)).max()
+    assert misalignment < 0.5 * np.abs(perturb).max()  # the perturbation decays
+
+
+def test_leading_casters_flip(default_robot):
+    """Wheels leading (phi = beta - 90 deg) while moving +y: unstable, they swing round within ~1 s."""
+    robot = default_robot
+    plant = Plant(robot)
+    perturb = np.array([0.02, -0.01, 0.015, -0.02])
+    leading = robot.beta - np.pi / 2
+    state = plant.initial_state(phi=leading + perturb, nu=[0.0, 0.5, 0.0])
+    flipped_at = None
+    for _ in range(1000):
+        state, _ = plant.step(state, np.zeros(8))
+        if np.abs(state.phi(4) - leading).min() > np.pi / 2:  # every wheel has turned by more than 90 deg
+            flipped_at = state.t
+            break
+    assert flipped_at is not None and flipped_at < 1.0
+    # they flip towards the trailing configuration
+    for _ in range(300):
+        state, _ = plant.step(state, np.zeros(8))
+    assert np.abs(wrap(state.phi(4) - (robot.beta + np.pi / 2))).max() < 0.5

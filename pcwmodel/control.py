@@ -92,7 +92,11 @@ class Controller(abc.ABC):
         e[2] = np.arctan2(np.sin(pos[2] - pose_hat[2]), np.cos(pos[2] - pose_hat[2]))
         nu_d = np.concatenate([rot_t @ vel[:2], vel[2:]])
         acc_d = np.concatenate([rot_t @ acc[:2], acc[2:]])  # inertial acceleration expressed in B
-        return e, nu_d - nu_hat, nu_d, acc_d
+        # d/dt of the B-frame position error includes the frame's rotation: -w z x e.
+        e_dot = nu_d - nu_hat
+        e_dot[0] += nu_hat[2] * e[1]
+        e_dot[1] -= nu_hat[2] * e[0]
+        return e, e_dot, nu_d, acc_d
 
     @abc.abstractmethod
     def step(self, t: float, joints) -> ControlOutput:

@@ -64,6 +64,7 @@ class StepInfo:
     internal_slip_power: float  # the part of slip_power from wheels disagreeing, -f_int . s_int (W)
     friction_power: float     # power dissipated in joint friction and rolling resistance (W)
     iterations: int           # Newton iterations used
+    converged: bool = True    # False if the iteration cap was hit (the step is then the last iterate)
 
 
 class Plant:
@@ -155,10 +156,10 @@ class Plant:
         u = u_n.copy()
         sx, sy = gx @ u, gy @ u
         phi_u = None  # evaluated only when a line search needs it
-        # Convergence: the diagonally scaled gradient |grad_j| / M_jj bounds the remaining Newton step
-        # (the Hessian's diagonal is at least M's), so it is tested before paying for a Hessian.
+        # Convergence test before paying for a Hessian: the gradient scaled by 1/M_jj estimates the
+        # remaining Newton step (conservatively, as the Hessian's diagonal is at least M's).
         inv_diag_m = 1.0 / np.diag(m)
-        iterations = 0
+        iterations, converged = 0, False
         for iterations in range(1, self.max_iterations + 1):
             rho = np.sqrt(sx * sx + sy * sy + eps2)
             k = mu_n / rho
@@ -166,6 +167,7 @@ class Plant:
             grad = m @ (u - u_n) - h * q0 + h * ((k * sx) @ gx + (k * sy) @ gy + visc * u + coul * th)
             if iterations > 1 and (np.abs(grad) * inv_diag_m).max() < self.tolerance * (1.0 + np.abs(u).max()):
                 iterations -= 1  # count Newton solves
+                converged = True
                 break
             # Hessian of the tyre term: G^T blockdiag(k_i (I - s_i s_i^T / rho_i^2)) G.
             gs = (np.sqrt(k) / rho)[:, None] * (sx[:, None] * gx + sy[:, None] * gy)
@@ -205,5 +207,5 @@ class Plant:
         f_int = f_flat - a @ np.linalg.solve(a.T @ a, a.T @ f_flat)
         info = StepInfo(torque=gamma, slip=s, contact_force=f, slip_power=float(-(f_flat @ s_flat)),
                         internal_slip_power=float(-(f_int @ s_int)), friction_power=friction_power,
-                        iterations=iterations)
+                        iterations=iterations, converged=converged)
         return PlantState(q, u, state.t + h), info

@@ -26,7 +26,12 @@ class RobotError(ValueError):
 
 
 def _array(value, n: int | None, name: str) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if isinstance(value, bool) or (isinstance(value, (list, tuple)) and any(isinstance(v, bool) for v in value)):
+        raise RobotError(f"{name}: expected numbers, got {value!r}")
+    try:
+        arr = np.atleast_1d(np.asarray(value, dtype=float))
+    except (TypeError, ValueError):
+        raise RobotError(f"{name}: expected a number or a list of numbers, got {value!r}") from None
     if arr.ndim != 1:
         raise RobotError(f"{name}: expected a number or a list of numbers, got {value!r}")
     if n is not None and arr.size == 1:

@@ -46,6 +46,12 @@ def _number(table: dict, key: str, where: str, positive: bool = False, default=N
     return float(value)
 
 
+def _reject_unknown(table: dict, known: set, where: str) -> None:
+    extra = sorted(set(table) - known)
+    if extra:
+        raise ScenarioError(f"{where}: unknown field(s) {extra} (known: {', '.join(sorted(known))})")
+
+
 def _smoothstep(x):
     """Quintic 0 -> 1 on [0, 1] with zero first and second derivatives at both ends, and its derivatives."""
     x = np.clip(x, 0.0, 1.0)
@@ -291,6 +297,7 @@ class Scenario:
                 terms[key] = parsed
             trajectory: Trajectory = HarmonicTrajectory(terms, duration, ramp)
         elif kind == "waypoints":
+            _reject_unknown(traj, {"kind", "points"}, where)
             pts = np.asarray(traj.get("points", []), dtype=float) if isinstance(traj.get("points"), list) else None
             if pts is None or pts.ndim != 2 or pts.shape[1] != 4 or len(pts) < 2:
                 raise ScenarioError(f"{where}.points: expected a list of >= 2 [t_s, x_m, y_m, theta_deg], got {traj.get('points')!r}")
@@ -302,6 +309,8 @@ class Scenario:
             poses[:, 2] = np.deg2rad(poses[:, 2])
             trajectory = WaypointTrajectory(pts[:, 0], poses)
         elif kind == "random_smooth":
+            _reject_unknown(traj, {"kind", "duration_s", "seed", "amplitude_m", "amplitude_deg", "max_frequency_hz",
+                                   "harmonics", "window_s"}, where)
             duration = _number(traj, "duration_s", where, positive=True)
             trajectory = RandomSmoothTrajectory(
                 seed=int(_number(traj, "seed", where)), duration_s=duration,
@@ -313,9 +322,19 @@ class Scenario:
         else:
             raise ScenarioError(f"{where}.kind: expected 'harmonic', 'waypoints' or 'random_smooth', got {kind!r}")
         start = data.get("start", {})
+        if not isinstance(start, dict):
+            raise ScenarioError(f"{source}: [start] must be a table, got {start!r}")
+        _reject_unknown(start, {"steer", "steer_deg"}, f"{source}: start")
         steer: Any = "trailing"
         if "steer_deg" in start:
-            steer = np.deg2rad(np.asarray(start["steer_deg"], dtype=float))
+            raw = start["steer_deg"]
+            try:
+                angles = np.asarray(raw, dtype=float)
+            except (TypeError, ValueError):
+                raise ScenarioError(f"{source}: start.steer_deg: expected a list of angles in degrees, got {raw!r}") from None
+            if angles.ndim != 1 or angles.size < 2 or not np.all(np.isfinite(angles)):
+                raise ScenarioError(f"{source}: start.steer_deg: expected a list of finite angles (one per module), got {raw!r}")
+            steer = np.deg2rad(angles)
         elif start.get("steer", "trailing") != "trailing":
             raise ScenarioError(f"{source}: start.steer: expected 'trailing' or start.steer_deg = [...], got {start.get('steer')!r}")
         return cls(name=name, trajectory=trajectory, description=str(data.get("description", "")), start_steer=steer)

@@ -125,6 +125,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
     slip_energy = internal_slip_energy = friction_energy = 0.0
     internal_sq = 0.0
     iterations = []
+    unconverged = 0
     ticks = range(steps)
     if progress:
         from tqdm import tqdm
@@ -156,6 +157,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
             internal_slip_energy += info.internal_slip_power * plant_step_s
             friction_energy += info.friction_power * plant_step_s
             iterations.append(info.iterations)
+            unconverged += not info.converged
         rec["slip"][k] = info.slip
         rec["contact_force"][k] = info.contact_force
         a = constraint_matrix(robot, state.q[lay.steer])
@@ -183,6 +185,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         "saturated_fraction": float(np.mean(np.abs(rec["torque_command"]) >= robot.torque_limit)),
         "newton_iterations_mean": float(np.mean(iterations)),
         "newton_iterations_max": int(np.max(iterations)),
+        "newton_unconverged_steps": int(unconverged),
     }
     settings = {"plant_step_s": plant_step_s, "control_period_s": control_period_s, "delay_periods": delay_periods,
                 "duration_s": duration, "robot": robot.name, "gains": {"kp": gains.kp, "kv": gains.kv, "k_kin": gains.k_kin}}

@@ -188,6 +188,14 @@ def trailing_steer(robot: Robot, nu, iterations: int = 20) -> np.ndarray:
     leading = constraint_matrix(robot, phi)[1::2] @ nu < 0
     if leading.any():  # converged on the leading root: restart half a turn away
         phi = np.where(leading, _refine_rolling(robot, phi + np.pi, nu, iterations), phi)
+    a = constraint_matrix(robot, phi)
+    lateral, rolling = a[0::2] @ nu, a[1::2] @ nu
+    scale = np.hypot(*v) + np.abs(w) * (robot.h + robot.b)
+    bad = (np.abs(lateral) > 1e-9 * scale) | (rolling < 0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise KinematicsError(f"nu: no trailing steer angle rolls module {i} with twist {nu.tolist()} (its centre "
+                              f"of rotation is within the caster offset of that steer axis)")
     return (phi + np.pi) % (2 * np.pi) - np.pi
 
 

@@ -55,13 +55,13 @@ class PlantState:
 
 @dataclass
 class StepInfo:
-    """What one plant step produced (values at the end of the step)."""
+    """What one plant step produced: the implicit step's contact state (new speeds, start-of-step angles)."""
 
     torque: np.ndarray        # applied (saturated) joint torques, interleaved (N m)
     slip: np.ndarray          # (N, 2) slip velocity of each contact point in its C frame (m/s)
     contact_force: np.ndarray  # (N, 2) floor force on each wheel in its C frame (N)
     slip_power: float         # sum -f . s >= 0 (W)
-    internal_slip_power: float  # the part of slip_power from wheels disagreeing, -f_int . s_int (W)
+    internal_slip_power: float  # the part of slip_power from wheels disagreeing (W), 0 <= it <= slip_power
     friction_power: float     # power dissipated in joint friction and rolling resistance (W)
     iterations: int           # Newton iterations used
     converged: bool = True    # False if the iteration cap was hit (the step is then the last iterate)
@@ -103,6 +103,12 @@ class Plant:
         from .kinematics import inverse
 
         n, lay = self._n, self.layout
+        for key, value, size in (("pose", pose, 3), ("phi", phi, n), ("rho", rho, n), ("nu", nu, 3)):
+            if value is None:
+                continue
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+                raise PlantError(f"initial state: {key} must be {size} finite numbers, got {value!r}")
         q = np.zeros(lay.size)
         q[0:3] = pose
         q[lay.steer] = np.zeros(n) if phi is None else phi
@@ -199,13 +205,17 @@ class Plant:
         q[0:3] = se2_step(state.q[0:3], h * u[0:3])
         q[3:] += h * u[3:]
         friction_power = float(visc @ (u * u) + coul @ (u * np.tanh(u / w0)))
-        # Split the slip into a rigid part (range of A: all wheels agree on one base-motion error) and an
-        # internal part (I - A A^+: wheels disagree); the two are orthogonal, so the powers add up exactly.
+        # Split the slip power sum k_i |s_i|^2 (f_i = -k_i s_i) into a rigid part, the slip explained by one
+        # common base-motion error (projection on range(A) in the k-weighted metric), and an internal part,
+        # the wheels disagreeing. Both are non-negative and they add up exactly.
         a = g[:, 0:3]
         s_flat, f_flat = s.ravel(), f.ravel()
-        s_int = s_flat - a @ np.linalg.solve(a.T @ a, a.T @ s_flat)
-        f_int = f_flat - a @ np.linalg.solve(a.T @ a, a.T @ f_flat)
+        kk = np.repeat(mu_n / np.sqrt(sx * sx + sy * sy + eps2), 2)
+        if kk[0] > 0:
+            s_int = s_flat - a @ np.linalg.solve(a.T @ (kk[:, None] * a), a.T @ (kk * s_flat))
+        else:  # frictionless floor: no slip power to split
+            s_int = np.zeros_like(s_flat)
         info = StepInfo(torque=gamma, slip=s, contact_force=f, slip_power=float(-(f_flat @ s_flat)),
-                        internal_slip_power=float(-(f_int @ s_int)), friction_power=friction_power,
+                        internal_slip_power=float(kk @ (s_int * s_int)), friction_power=friction_power,
                         iterations=iterations, converged=converged)
         return PlantState(q, u, state.t + h), info

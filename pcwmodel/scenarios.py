@@ -46,6 +46,15 @@ def _number(table: dict, key: str, where: str, positive: bool = False, default=N
     return float(value)
 
 
+def _integer(table: dict, key: str, where: str, default=None, minimum=None) -> int:
+    value = table.get(key, default)
+    if value is None:
+        raise ScenarioError(f"{where}: missing field '{key}'")
+    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
+        raise ScenarioError(f"{where}.{key}: must be an integer{f' >= {minimum}' if minimum is not None else ''}, got {value!r}")
+    return value
+
+
 def _reject_unknown(table: dict, known: set, where: str) -> None:
     extra = sorted(set(table) - known)
     if extra:
@@ -298,7 +307,10 @@ class Scenario:
             trajectory: Trajectory = HarmonicTrajectory(terms, duration, ramp)
         elif kind == "waypoints":
             _reject_unknown(traj, {"kind", "points"}, where)
-            pts = np.asarray(traj.get("points", []), dtype=float) if isinstance(traj.get("points"), list) else None
+            try:
+                pts = np.asarray(traj["points"], dtype=float) if isinstance(traj.get("points"), list) else None
+            except (TypeError, ValueError):
+                pts = None
             if pts is None or pts.ndim != 2 or pts.shape[1] != 4 or len(pts) < 2:
                 raise ScenarioError(f"{where}.points: expected a list of >= 2 [t_s, x_m, y_m, theta_deg], got {traj.get('points')!r}")
             if not np.all(np.isfinite(pts)):
@@ -313,11 +325,11 @@ class Scenario:
                                    "harmonics", "window_s"}, where)
             duration = _number(traj, "duration_s", where, positive=True)
             trajectory = RandomSmoothTrajectory(
-                seed=int(_number(traj, "seed", where)), duration_s=duration,
+                seed=_integer(traj, "seed", where), duration_s=duration,
                 amplitude=np.array([_number(traj, "amplitude_m", where, positive=True)] * 2
                                    + [np.deg2rad(_number(traj, "amplitude_deg", where, positive=True))]),
                 max_frequency_hz=_number(traj, "max_frequency_hz", where, positive=True),
-                harmonics=int(_number(traj, "harmonics", where, positive=True, default=4)),
+                harmonics=_integer(traj, "harmonics", where, default=4, minimum=1),
                 window_s=_number(traj, "window_s", where, positive=True, default=1.0))
         else:
             raise ScenarioError(f"{where}.kind: expected 'harmonic', 'waypoints' or 'random_smooth', got {kind!r}")

@@ -420,3 +420,15 @@ def test_wrong_shapes_raise(default_robot):
         km.forward1(default_robot, np.zeros(4), np.zeros(7))
     with pytest.raises(km.KinematicsError, match="sigma"):
         km.forward_weighted(default_robot, np.zeros(4), np.zeros(8), np.ones(5))
+
+
+def test_trailing_steer_without_solution_raises_or_is_valid(default_robot):
+    r = default_robot
+    icr = r.steer_axes[0]  # rotate about module 0's steer axis
+    nu = np.array([icr[1], -icr[0], 1.0])  # v_O = w z x (O - icr)
+    try:
+        phi = km.trailing_steer(r, nu)
+    except km.KinematicsError:
+        return
+    qdot = km.inverse(r, phi, nu)
+    np.testing.assert_allclose(qdot[0::2] * r.b, 0.0, atol=1e-9)

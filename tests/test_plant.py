@@ -51,7 +51,7 @@ def test_energy_conserved_on_frictionless_floor(default_robot):
     assert d1 < 2e-3
     assert 0.35 < d2 / d1 < 0.65  # first-order integrator: the drift halves with the step
     # no horizontal external force: linear momentum is conserved to the same order
-    assert m1 < 1e-2
+    assert m1 < 2e-3
     assert m2 < 0.7 * m1 + 1e-12
 
 
@@ -90,9 +90,21 @@ def test_dissipation_never_negative_and_energy_balance(default_robot):
     t0 = kinetic_energy_body(robot, state.phi(n), state.u)
     work = dissipated = 0.0
     peak_slip = 0.0
-    for _ in range(400):
+    for k in range(400):
         gamma = amp * np.sin(2 * np.pi * freq * state.t)
+        phi = state.phi(n).copy()
         state, info = plant.step(state, gamma)
+        if k % 20 == 0:
+            # The internal part is the slip power left after removing the best common base-motion error:
+            # min over delta of sum_i k_i |s_i - (A delta)_i|^2, with f_i = -k_i s_i (A at the step's phi).
+            a = km.constraint_matrix(robot, phi)
+            f, s = info.contact_force.ravel(), info.slip.ravel()
+            k_w = -f / np.where(np.abs(s) > 0, s, 1.0)
+            root = np.sqrt(k_w)
+            delta = np.linalg.lstsq(root[:, None] * a, root * s, rcond=None)[0]
+            residual = root * (s - a @ delta)
+            assert info.internal_slip_power == pytest.approx(residual @ residual, rel=1e-7, abs=1e-12)
+            assert 0.0 <= info.internal_slip_power <= info.slip_power * (1 + 1e-12)
         assert info.slip_power >= 0.0
         assert info.friction_power >= 0.0
         # the reported slip power is -f . s of the reported force and slip
@@ -146,9 +158,11 @@ def test_slip_vanishes_as_eps_goes_to_zero(default_robot):
             peak = max(peak, np.linalg.norm(info.slip, axis=1).max())
         peaks.append(peak)
         np.testing.assert_allclose(state.nu, expected, atol=3e-4)
-        # the joints still follow inverse kinematics
-        qdot = joint_rates(state, 4)
-        np.testing.assert_allclose(qdot, km.inverse(robot, state.phi(4), state.nu), atol=0.1 * eps / 0.04 + 1e-6)
+        # the reported slip is the residual of the rolling constraint, s = A nu - B qdot (SPEC section 5),
+        # with the new speeds and the step's (start-of-step) steer angles
+        scale = np.column_stack([robot.b, robot.r]).ravel()
+        residual = scale * (km.inverse(robot, phi, state.nu) - joint_rates(state, 4))
+        np.testing.assert_allclose(residual.reshape(4, 2), info.slip, atol=1e-12)
     assert peaks[0] < 5e-3  # well below the regularisation: rolling, not sliding
     assert peaks[1] < peaks[0] / 2.5
     assert peaks[2] < peaks[1] / 2.5
@@ -180,8 +194,12 @@ def test_bad_plant_inputs(default_robot):
     for bad in (0.0, -1e-3, np.nan):
         with pytest.raises(PlantError, match="step_s"):
             Plant(default_robot, step_s=bad)
-    with pytest.raises(PlantError):
+    with pytest.raises(ValueError, match="phi"):  # raised as KinematicsError by inverse kinematics
         plant.initial_state(phi=[0.0, np.nan, 0.0, 0.0])
+    with pytest.raises(PlantError):
+        plant.initial_state(pose=(0.0, np.nan, 0.0))
+    with pytest.raises(PlantError):
+        plant.initial_state(rho=[0.0, 0.0, np.inf, 0.0])
 
 
 def test_torque_saturation(default_robot):

@@ -272,8 +272,6 @@ def test_bad_encoder_counts(tmp_path):
     _raises_naming(write(tmp_path, text), "actuators.encoder_counts_per_rev", "4096.5")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a non-numeric geometry value gives numpy's 'could not convert "
-                                        "string to float' without naming the field (SPEC section 7)")
 def test_non_numeric_geometry_value_names_field(tmp_path):
     text = replace_line(GOOD_TOML, "wheel_radius_m", 'wheel_radius_m = "big"')
     _raises_naming(write(tmp_path, text), "geometry.wheel_radius_m", "big")

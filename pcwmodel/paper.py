@@ -177,7 +177,7 @@ def slip_relation(d1: float, d2: float) -> str:
     return "less" if d2 < d1 else "more"
 
 
-def finding_slip(sweep: list) -> tuple[list[str], list[bool], list[str]]:
+def finding_slip(sweep: list, ablation: dict | None = None) -> tuple[list[str], list[bool], list[str]]:
     """Finding 4 per robot: D2's slip energy (the headline scalar) below D1's by more than EQUAL_REL.
 
     The evidence also gives the internal part of the slip energy (wheels disagreeing), which is the part a
@@ -199,14 +199,20 @@ def finding_slip(sweep: list) -> tuple[list[str], list[bool], list[str]]:
                         f"({slip_relation(i1, i2)}), D2X {ix * 1e3:.2f} mJ; internal force RMS D1 "
                         f"{rows['D1']['internal_force_rms_n']:.2f}, D2 {rows['D2']['internal_force_rms_n']:.2f}, "
                         f"D2X {rows['D2X']['internal_force_rms_n']:.2f} N")
+    if ablation:  # not a case of the verdict: it shows what the encoder noise contributes
+        e = {c: ablation[c] for c in SLIP_CONTROLLERS}
+        evidence.append(f"ablation ({ablation['description']}): slip energy D1 {e['D1']['slip_energy_j']:.4f} J, "
+                        f"D2 {e['D2']['slip_energy_j']:.4f} J, D2X {e['D2X']['slip_energy_j']:.4f} J; internal part "
+                        f"D1 {e['D1']['internal_slip_energy_j'] * 1e3:.2f} mJ, D2 {e['D2']['internal_slip_energy_j'] * 1e3:.2f} mJ, "
+                        f"D2X {e['D2X']['internal_slip_energy_j'] * 1e3:.2f} mJ")
     return labels, holds, evidence
 
 
 EXPLANATIONS = {
     1: ("With exact inverse dynamics and acceleration feed-forward the dynamic controllers need no tracking error "
         "to produce the force that accelerates the base, so their y error is set by what the model leaves out: "
-        "the one-cycle actuation delay (a lag of about v T_c) and uncompensated joint friction, for which the PD law "
-        "has no integral action. K's independent joint PI loops integrate friction away in steady motion but know "
+        "uncompensated joint friction and rolling resistance, for which the PD law has no integral action, and the "
+        "tyres' creep, which the encoders cannot see (the feed-forward makes the one-cycle delay nearly harmless). K's independent joint PI loops integrate friction away in steady motion but know "
         "nothing of the coupling between joints. When the casters flip after the reversal every steer joint "
         "turns 180 degrees in about a second; the steer links' inertia then loads the base sideways and K, which "
         "cannot anticipate it, shows peaks in x and theta, while the D controllers' feed-forward includes the links' inertia."),
@@ -231,7 +237,10 @@ EXPLANATIONS = {
         "slip. Joint friction adds torque errors of the same kind. So whether D2 slips less than D1 depends on b/r, "
         "module inertia and joint friction; at b = r the two schemes coincide. D2X, which first gives every module "
         "the torque its own dynamics needs and only then distributes the chassis wrench by least-norm contact "
-        "forces, keeps the internal force near zero and is the principled form of the paper's idea."),
+        "forces, keeps the internal force near zero and is the principled form of the paper's idea. Encoder "
+        "quantisation matters too: velocities differenced from 4096-count encoders at 250 Hz are noisy, the D "
+        "laws turn that noise into force noise, and FK2 (D2's odometry) passes more of it than FK1 (finding 3); "
+        "the ablation with near-ideal encoders shows how much of each total is due to it."),
 }
 CLAIMS = {
     1: "Tracking error: D1/D2 below K in y; K peaks at the reversals in x and theta (Figs. 4-5)",
@@ -249,7 +258,7 @@ def assess(metrics: dict) -> list[Finding]:
         (1, finding_tracking(cases)),
         (2, finding_torques(cases)),
         (3, finding_sensitivity(metrics["sensitivity"]["by_b_over_r"], metrics["sensitivity"])),
-        (4, finding_slip(metrics["slip_sweep"])),
+        (4, finding_slip(metrics["slip_sweep"], metrics.get("encoder_ablation"))),
     ):
         verdict = _verdict(holds)
         held = [lab for lab, ok in zip(labels, holds) if ok]
@@ -345,15 +354,22 @@ def _figures(out: Path, default_runs: dict, sens: dict, t_sens: np.ndarray, metr
     plt.close(fig)
     paths.append(out / "fig8_fk_sensitivity.png")
 
-    fig, axes = plt.subplots(len(runs), 1, figsize=(8, 2.2 * len(runs) + 0.6), sharex=True)
-    for ax, res in zip(axes, runs):
+    fig, axes = plt.subplots(len(runs), 2, figsize=(12, 2.2 * len(runs) + 0.6), sharex=True)
+    for row, res in zip(axes, runs):
+        rates = res.joint_rate_measured[:, 1::2]
+        speed = rates * res.robot.r  # wheel-centre speeds, comparable across wheels
         for i in range(res.robot.n):
-            ax.plot(res.t, res.joint_rate_measured[:, 2 * i + 1], lw=0.7, label=f"wheel {i}")
-        ax.set_ylabel(f"{res.controller}\nrho_dot meas. (rad/s)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(ncol=4, fontsize=8)
-    axes[0].set_title("Fig. 9: measured drive joint rates")
-    axes[-1].set_xlabel("time (s)")
+            row[0].plot(res.t, rates[:, i], lw=0.7, label=f"wheel {i}")
+            row[1].plot(res.t, 1e3 * (speed[:, i] - speed.mean(axis=1)), lw=0.6, label=f"wheel {i}")
+        row[0].set_ylabel(f"{res.controller}\nrho_dot meas. (rad/s)")
+        row[1].set_ylabel("r rho_dot - wheel mean (mm/s)")
+        for ax in row:
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(ncol=4, fontsize=8)
+    axes[0, 0].set_title("Fig. 9: measured drive joint rates")
+    axes[0, 1].set_title("disagreement between wheels (spikes = slip or steering)")
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 1].set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(out / "fig9_drive_rates.png", dpi=110)
     plt.close(fig)
@@ -405,7 +421,10 @@ def run_paper(out: Path, quick: bool = False, workers: int | None = None, progre
     cases = [(b, fric) for b in CASTER_OFFSETS_M for fric in (True, False)]
     jobs = [Job("paper-shuttle", c, case_robot(base, b, fric), options, tag=(b, fric, c))
             for (b, fric) in cases for c in CONTROLLERS]
-    results = run_jobs(jobs, workers=workers, progress=progress, desc="paper: shuttle x 4 controllers x 6 robots")
+    # Ablation for finding 4: the default robot without joint friction, with near-ideal encoders (2^20 counts).
+    fine = case_robot(base, DEFAULT_CASE[0], False).replace(encoder_counts=2 ** 20)
+    jobs += [Job("paper-shuttle", c, fine, options, tag=("fine-encoders", c)) for c in SLIP_CONTROLLERS]
+    results = run_jobs(jobs, workers=workers, progress=progress, desc="paper: shuttle runs")
     by_tag = {job.tag: res for job, res in zip(jobs, results)}
     r0 = float(base.r[0])
     default_runs = {c: by_tag[(*DEFAULT_CASE, c)] for c in CONTROLLERS}
@@ -427,6 +446,12 @@ def run_paper(out: Path, quick: bool = False, workers: int | None = None, progre
          "internal_slip_energy_j": by_tag[(b, fric, c)].metrics["internal_slip_energy_j"],
          "internal_force_rms_n": by_tag[(b, fric, c)].metrics["internal_force_rms_n"]}
         for (b, fric) in cases for c in SLIP_CONTROLLERS]
+    metrics["encoder_ablation"] = {
+        "description": "default robot, joint friction off, 2^20-count encoders instead of 4096",
+        **{c: {"slip_energy_j": by_tag[("fine-encoders", c)].metrics["slip_energy_j"],
+               "internal_slip_energy_j": by_tag[("fine-encoders", c)].metrics["internal_slip_energy_j"],
+               "internal_force_rms_n": by_tag[("fine-encoders", c)].metrics["internal_force_rms_n"]}
+           for c in SLIP_CONTROLLERS}}
     metrics["cases"] = {case_label(b, fric, r0): {c: _controller_metrics(by_tag[(b, fric, c)].metrics) for c in CONTROLLERS}
                         for (b, fric) in cases}
     metrics["settings"] = {**default_runs["D1"].settings, "quick": quick,

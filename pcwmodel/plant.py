@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 
 from .kinematics import se2_step
 from .multibody import Layout, model
@@ -179,7 +180,9 @@ class Plant:
             gs = (np.sqrt(k) / rho)[:, None] * (sx[:, None] * gx + sy[:, None] * gy)
             hess = m + h * ((gx.T * k) @ gx + (gy.T * k) @ gy - gs.T @ gs)
             hess[self._diag] += h * (visc + coul * (1.0 - th * th) / w0)
-            d = np.linalg.solve(hess, -grad)
+            _, d, info_ = _posv(hess, -grad)  # the Hessian is symmetric positive definite: Cholesky
+            if info_ != 0:  # not expected; keep the step well defined anyway
+                d = np.linalg.solve(hess, -grad)
             if np.abs(d).max() < self.trust_step:
                 # Inside the quadratic region (steps far below eps and w0): take the full Newton step.
                 u = u + d

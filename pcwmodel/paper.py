@@ -20,7 +20,7 @@ import numpy as np
 
 from .batch import Job, run_jobs
 from .control import CONTROLLERS
-from .kinematics import constraint_matrix, forward_matrix, joint_scale, trailing_steer
+from .kinematics import forward_matrix, trailing_steer
 from .robot import Robot
 from .scenarios import load
 

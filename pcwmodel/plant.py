@@ -144,7 +144,7 @@ class Plant:
     def step(self, state: PlantState, torque) -> tuple[PlantState, StepInfo]:
         """Advance one step with joint torques ``torque`` (interleaved, N m; saturated at the limit)."""
         gamma = self.saturate(torque)
-        n, lay, h = self._n, self.layout, self.h
+        lay, h = self.layout, self.h
         phi = state.q[lay.steer]
         m, c, g = self._model.terms(phi, state.u)
         u_n = state.u

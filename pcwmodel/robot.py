@@ -9,16 +9,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from .tomlio import read_packaged, read_toml
 
 
 class RobotError(ValueError):
@@ -181,20 +177,12 @@ class Robot:
     @classmethod
     def default(cls) -> "Robot":
         """The default robot of SPEC section 7, read from the TOML file shipped with the package."""
-        text = resources.files("pcwmodel").joinpath("data/robots/default.toml").read_text()
-        return cls.from_dict(tomllib.loads(text), source="default.toml")
+        return cls.from_dict(read_packaged("data/robots/default.toml"), source="default.toml")
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "Robot":
         """Read and validate a robot TOML file (see data/robots/default.toml for every field)."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise RobotError(f"{path}: robot file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise RobotError(f"{path}: not valid TOML: {exc}") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_toml(path, RobotError, "robot"), source=str(path))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "<dict>") -> "Robot":

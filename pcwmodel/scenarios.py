@@ -21,10 +21,7 @@ import numpy as np
 from .kinematics import trailing_steer
 from .robot import Robot
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
+from .tomlio import read_packaged, read_toml
 
 AXES = ("x_m", "y_m", "theta_rad")
 
@@ -256,14 +253,8 @@ class Scenario:
     # --- reading -----------------------------------------------------------------------------------------
     @classmethod
     def from_toml(cls, path: str | Path) -> "Scenario":
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ScenarioError(f"{path}: scenario file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-        return cls.from_dict(data, source=str(path))
+        """Read and validate a scenario TOML file (see data/scenarios/*.toml)."""
+        return cls.from_dict(read_toml(path, ScenarioError, "scenario"), source=str(path))
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<dict>") -> "Scenario":
@@ -367,5 +358,4 @@ def load(name_or_path: str | Path) -> Scenario:
         return Scenario.from_toml(path)
     if str(name_or_path) not in builtin_names():
         raise ScenarioError(f"scenario: unknown name {str(name_or_path)!r} (shipped: {', '.join(builtin_names())})")
-    text = resources.files("pcwmodel").joinpath(f"data/scenarios/{name_or_path}.toml").read_text()
-    return Scenario.from_dict(tomllib.loads(text), source=f"{name_or_path}.toml")
+    return Scenario.from_dict(read_packaged(f"data/scenarios/{name_or_path}.toml"), source=f"{name_or_path}.toml")

@@ -123,7 +123,6 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         ("internal_force", ()), ("force_command", (3,)))}
     pending = [np.zeros(2 * n) for _ in range(delay_periods)]
     slip_energy = internal_slip_energy = friction_energy = 0.0
-    internal_sq = 0.0
     iterations = []
     unconverged = 0
     ticks = range(steps)
@@ -141,7 +140,6 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         held = plant.saturate(pending.pop(0))
         rec["t"][k] = t
         rec["pose"][k] = state.q[0:3]
-        rec["pose_desired"][k] = traj.evaluate(np.asarray(t))[0]
         rec["pose_odometry"][k] = out.pose_hat
         rec["twist"][k] = state.u[0:3]
         rec["torque"][k] = held
@@ -162,12 +160,11 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         rec["contact_force"][k] = info.contact_force
         a = constraint_matrix(robot, state.q[lay.steer])
         f = info.contact_force.ravel()
-        f_int = np.linalg.norm(f - a @ np.linalg.solve(a.T @ a, a.T @ f))  # |(I - A A^+) f|
-        rec["internal_force"][k] = f_int
-        internal_sq += f_int ** 2
+        rec["internal_force"][k] = np.linalg.norm(f - a @ np.linalg.solve(a.T @ a, a.T @ f))  # |(I - A A^+) f|
         if not np.all(np.isfinite(state.u)):
             raise SimulationError(f"the plant diverged at t = {t:.3f} s (non-finite velocities)")
 
+    rec["pose_desired"] = traj.sample(rec["t"])[0]
     rms, peak = tracking_metrics(rec["pose"], rec["pose_desired"])
     drive, steer = rec["torque"][:, 1::2], rec["torque"][:, 0::2]
     drive_rates = rec["joint_rate"][:, 1::2] * robot.r  # wheel-centre speeds (m/s) are comparable across wheels
@@ -179,7 +176,7 @@ def simulate(scenario, controller: str = "D2", robot: Robot | None = None, *, pl
         "slip_energy_j": float(slip_energy),
         "internal_slip_energy_j": float(internal_slip_energy),
         "joint_friction_energy_j": float(friction_energy),
-        "internal_force_rms_n": float(np.sqrt(internal_sq / steps)),
+        "internal_force_rms_n": float(np.sqrt(np.mean(rec["internal_force"] ** 2))),
         "slip_speed_peak_mps": float(np.max(np.linalg.norm(rec["slip"], axis=2))),
         "drive_speed_spread_rms_mps": float(np.sqrt(np.mean(np.var(drive_rates, axis=1)))),
         "saturated_fraction": float(np.mean(np.abs(rec["torque_command"]) >= robot.torque_limit)),

@@ -56,3 +56,16 @@ def test_console_script_entry_point():
     proc = subprocess.run([sys.executable, "-m", "pcwmodel.cli", "scenarios"], capture_output=True, text=True)
     assert proc.returncode == 0
     assert "paper-shuttle" in proc.stdout
+
+
+def test_demo_writes_a_comparison_of_all_controllers(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--duration", "0.3", "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"K", "D1", "D2", "D2X"}
+    for name in ("tracking_error.png", "torque_drive.png", "torque_steer.png", "slip.png", "steer.png", "pose.png"):
+        assert (out / name).stat().st_size > 1000, name
+    for controller in metrics:
+        assert (out / controller / "timeseries.csv").exists()
+    printed = capsys.readouterr().out
+    assert all(f"{c}: tracking RMS" in printed for c in ("K", "D1", "D2", "D2X"))

@@ -102,6 +102,7 @@ class Finding:
     verdict: str
     evidence: list[str] = field(default_factory=list)
     explanation: str = ""
+    headline: str = ""  # the default robot's deciding numbers
 
 
 def _verdict(holds: list[bool]) -> str:
@@ -266,7 +267,9 @@ def assess(metrics: dict) -> list[Finding]:
         evidence.append(f"holds in {len(held)} of {len(holds)} cases")
         where = (f" Here it holds for {'; '.join(held) if held else 'none of the cases'}"
                  f" and fails for {'; '.join(failed) if failed else 'none'}.")
-        findings.append(Finding(number, CLAIMS[number], verdict, evidence, EXPLANATIONS[number] + where))
+        default = case_label(*DEFAULT_CASE)
+        headline = next((e for e in evidence if e.startswith(default + ":")), evidence[0])
+        findings.append(Finding(number, CLAIMS[number], verdict, evidence, EXPLANATIONS[number] + where, headline))
     return findings
 
 
@@ -281,7 +284,7 @@ def write_report(metrics: dict, path: Path) -> list[Finding]:
              "otherwise.", "",
              "| # | paper's finding | verdict | deciding numbers |", "| --- | --- | --- | --- |"]
     for f in findings:
-        lines.append(f"| {f.number} | {f.claim} | **{f.verdict}** | {f.evidence[-1]} |")
+        lines.append(f"| {f.number} | {f.claim} | **{f.verdict}** | {f.evidence[-1]}; {f.headline} |")
     lines.append("")
     for f in findings:
         lines += [f"## Finding {f.number}: {f.claim}", "", f"Verdict: **{f.verdict}**.", ""]

@@ -66,3 +66,15 @@ def test_slip_dissipation_is_positive_and_small(shuttle_runs):
     for name, res in shuttle_runs.items():
         energy = res.metrics["slip_energy_j"]
         assert 0.0 < energy < 1.0, (name, energy)
+
+
+@pytest.mark.parametrize("scenario", ["spin", "circle", "square", "random-smooth"])
+def test_every_shipped_scenario_runs_closed_loop(scenario):
+    """The other scenarios (rotation, steering while translating, stops at corners, random) track too."""
+    from pcwmodel.simulate import simulate
+
+    res = simulate(scenario, "D2", duration_s=3.0)
+    peak = res.metrics["tracking_peak"]
+    assert max(peak["x_mm"], peak["y_mm"]) < 20.0 and peak["theta_mrad"] < 20.0, peak
+    assert res.metrics["newton_unconverged_steps"] == 0
+    assert np.all(np.isfinite(res.torque))

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Install the system packages the test suite needs, when they are missing and we are root: Debian's chromium
 # and chromium-driver (the dashboard's end-to-end test drives a headless browser; nothing downloads a browser of
-# its own), and the C/FMU toolchain (gcc, cmake, valgrind, clang with libFuzzer, a JDK and Maven, Wine). Without root
-# or apt-get it says what is missing and exits 0; the tests that need a missing package then say which.
+# its own), and the C/FMU toolchain (gcc, cmake, valgrind, clang with libFuzzer, a JDK and Maven, Wine and
+# MinGW-w64 GCC). Without root or apt-get it says what is missing and exits 0; the tests that need a missing
+# package then say which.
 set -euo pipefail
 
 packages=()
@@ -18,8 +19,10 @@ command -v clang >/dev/null 2>&1 || command -v clang-14 >/dev/null 2>&1 || packa
 ls /usr/lib/llvm-*/lib/clang/*/lib/linux/libclang_rt.fuzzer-x86_64.a >/dev/null 2>&1 || packages+=(libclang-rt-14-dev)
 command -v java >/dev/null 2>&1 || packages+=(default-jdk-headless)
 command -v mvn >/dev/null 2>&1 || packages+=(maven)
-# the Windows FMU binaries run in our own importer under Wine; readelf and nm check and list symbols
+# the Windows FMU binaries run in our own importer under Wine, which Debian's MinGW-w64 GCC compiles; readelf,
+# nm and objdump check and list symbols
 command -v wine >/dev/null 2>&1 || packages+=(wine wine64)
+command -v x86_64-w64-mingw32-gcc >/dev/null 2>&1 || packages+=(gcc-mingw-w64-x86-64-win32)
 command -v readelf >/dev/null 2>&1 || packages+=(binutils)
 
 if [ ${#packages[@]} -eq 0 ]; then

@@ -3,7 +3,7 @@ Wine, the macOS binaries' format, and source FMUs that build anywhere (two linke
 build, plain cc with hidden internals).
 
 The shipped binaries are cross-compiled with zig (the ``ziglang`` package); the test importer for Windows is
-cross-compiled the same way and runs under Debian's Wine.
+cross-compiled with another toolchain, Debian's MinGW-w64 GCC, and runs under Debian's Wine.
 """
 
 from __future__ import annotations
@@ -70,15 +70,20 @@ def test_linux_binaries_need_no_symbol_newer_than_glibc_2_17(built, tmp_path, na
 # --- Windows: our own importer under Wine ---------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def importers(session_once):
-    """fmu_run for Linux (cc) and for Windows (zig cc, x86_64-windows-gnu), compiled once per test session."""
+    """fmu_run for Linux (cc) and for Windows (Debian's MinGW-w64 GCC: a toolchain and C runtime other than the
+    FMUs' own), compiled once per test session."""
+    mingw = shutil.which("x86_64-w64-mingw32-gcc")
+    if mingw is None:
+        pytest.fail("the MinGW-w64 cross compiler is not installed (Debian/Ubuntu: apt-get install "
+                    "gcc-mingw-w64-x86-64-win32)")
 
     def make(out):
         cc = shutil.which("cc") or shutil.which("gcc")
         src = str(TOOLS / "fmu_run.c")
         subprocess.run([cc, "-std=c99", "-O2", f"-I{INCLUDE}", "-o", str(out / "fmu_run"), src, "-ldl"], check=True,
                        capture_output=True)
-        subprocess.run([*fmu_build.zig_command(), "cc", "-target", "x86_64-windows-gnu", "-std=c99", "-O2",
-                        f"-I{INCLUDE}", "-o", str(out / "fmu_run.exe"), src], check=True, capture_output=True)
+        subprocess.run([mingw, "-std=c99", "-O2", f"-I{INCLUDE}", "-o", str(out / "fmu_run.exe"), src], check=True,
+                       capture_output=True)
 
     return session_once("fmu-importers", make)
 
@@ -143,6 +148,38 @@ def test_the_fmus_call_no_transcendental_function_of_the_c_library(built, tmp_pa
             imported = {m.group(1) for m in re.finditer(r" UND ([A-Za-z_]\w*)", _readelf("--dyn-syms", "-W", str(lib)))}
             assert imported & {"sqrt", "memcpy"} and not imported & rounding, (name, version, sorted(imported))
             assert (lib.parents[2] / "documentation" / "licenses" / "musl.txt").is_file()  # musl's MIT licence
+
+
+def _pe_imports(dll: Path) -> tuple[int, dict[str, set[str]]]:
+    """(entry point address, {imported DLL: its imported functions}) of a PE file, read with binutils' objdump."""
+    objdump = shutil.which("objdump")
+    if objdump is None:
+        pytest.fail("objdump is not installed (Debian/Ubuntu: apt-get install binutils)")
+    text = subprocess.run([objdump, "-p", str(dll)], capture_output=True, text=True, check=True).stdout
+    entry = int(re.search(r"^AddressOfEntryPoint\s+([0-9a-fA-F]+)", text, re.M).group(1), 16)
+    imports: dict[str, set[str]] = {}
+    current = None
+    for line in text.split("The Import Tables", 1)[1].split("The Export Tables", 1)[0].splitlines():
+        if m := re.match(r"\s*DLL Name: (\S+)", line):
+            current = imports.setdefault(m.group(1).lower(), set())
+        elif current is not None and (m := re.match(r"\s+[0-9a-f]+\s+[0-9a-f]+\s+([A-Za-z_]\w*)\s*$", line)):
+            current.add(m.group(1))
+    return entry, imports
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_windows_binaries_import_the_ucrt_alone_and_no_transcendental_function(built, tmp_path, name):
+    """The DLLs link ucrtbase.dll and nothing else: no C runtime startup (no entry point), no MinGW-w64 support
+    library, no API-set forwarders; of its functions only exact ones (no sin, exp, pow: musl's are compiled in)."""
+    allowed = {"malloc", "calloc", "free", "strchr", "strcmp", "strcpy", "strncmp", "strtod", "strlen", "memcpy",
+               "memset", "memmove", "nearbyint", "__stdio_common_vsprintf"}
+    for version, folder in ((2, "win64"), (3, "x86_64-windows")):
+        dll = _extract(built / f"fmi{version}" / f"{name}.fmu", tmp_path / str(version)) / "binaries" / folder \
+            / f"{name}.dll"
+        entry, imports = _pe_imports(dll)
+        assert entry == 0, hex(entry)
+        assert list(imports) == ["ucrtbase.dll"], imports
+        assert {"malloc", "free", "__stdio_common_vsprintf"} <= imports["ucrtbase.dll"] <= allowed, imports
 
 
 # --- macOS: built and checked for format, not run --------------------------------------------------------------

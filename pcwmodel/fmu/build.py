@@ -9,7 +9,7 @@ and binaries for the chosen platforms:
 platform          FMI 2 folder           FMI 3 folder                 built with
 ================  =====================  ===========================  =============================================
 x86_64-linux      linux64                x86_64-linux                 zig cc, glibc 2.17 baseline (manylinux2014)
-x86_64-windows    win64                  x86_64-windows               zig cc, MinGW-w64 against the UCRT
+x86_64-windows    win64                  x86_64-windows               zig cc, MinGW-w64 headers, the UCRT alone
 x86_64-darwin     darwin64               x86_64-darwin                zig cc, macOS SDK stubs shipped with zig
 aarch64-darwin    (none in FMI 2)        aarch64-darwin               zig cc
 native            this machine's         this machine's               CMake and the system C compiler
@@ -18,7 +18,9 @@ native            this machine's         this machine's               CMake and 
 The cross compiler is the ``ziglang`` package from PyPI (clang, lld and the C libraries of every target in one
 wheel, no SDK to install): one toolchain builds all four from this Linux machine, links the Linux binary against
 glibc 2.17's symbol versions (so it loads on RHEL 7/8/9 and Ubuntu 18.04+), and is installed by pip like every
-other dependency. Without it only ``native`` can be built; the default builds every platform the machine can.
+other dependency. The Windows DLLs link the Universal C Runtime (ucrtbase.dll) and nothing else: no C runtime
+startup code, no MinGW-w64 support library (``WINDOWS_UCRT_ONLY``). That keeps the host process free of a second
+runtime, and spares each machine's first build zig's compilation of the MinGW-w64 runtime (about 85 CPU-seconds). Without it only ``native`` can be built; the default builds every platform the machine can.
 
 Every binary is compiled from the very files shipped in ``sources/``, with the command that
 ``sources/README.md`` documents: the same sources, flags and symbol hiding a user gets.
@@ -27,12 +29,15 @@ Every binary is compiled from the very files shipped in ``sources/``, with the c
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -57,6 +62,13 @@ PLATFORMS = {
     "aarch64-darwin": ("aarch64-macos", None, "aarch64-darwin", ".dylib"),
 }
 GLIBC_FLOOR = (2, 17)
+
+# The Windows DLLs: compiled against MinGW-w64's headers for the UCRT (the include folders and macros zig's own
+# driver would use for the target, asked with -###), linked with no startup files and no entry point against
+# ucrtbase.dll, plus compiler-rt for the stack probes of large frames (___chkstk_ms). snprintf and vsnprintf,
+# inline in the UCRT's headers, come from the FMU's own fmi/ucrt_stdio.c (compiled under PCW_UCRT_ONLY).
+WINDOWS_UCRT_ONLY = ("-nostdlib", "-rtlib=compiler-rt", "-DPCW_UCRT_ONLY", "-Wl,--no-entry")
+WINDOWS_LIBS = ("-lucrtbase",)
 
 
 class BuildError(PcwError):
@@ -87,6 +99,29 @@ def _zig_version() -> str:
         return version("ziglang")
     except Exception:  # not installed: the native build only
         return ""
+
+
+@functools.lru_cache(maxsize=None)
+def libc_headers(platform: str) -> tuple[str, ...]:
+    """The include folders (-isystem) and macros (-D) zig's driver passes for ``platform``'s C library: what a
+    build with -nostdlib, which drops them, needs to compile against the same headers."""
+    zig = zig_command()
+    with tempfile.TemporaryDirectory() as tmp:
+        probe = Path(tmp) / "probe.c"
+        probe.write_text("int probe;\n")
+        proc = subprocess.run([*zig, "cc", "-###", "-target", PLATFORMS[platform][0], "-c", str(probe),
+                               "-o", str(Path(tmp) / "probe.o")], capture_output=True, text=True)
+    args = [a.strip('"') for line in proc.stderr.splitlines() if "-cc1" in line for a in shlex.split(line)]
+    flags = []
+    for flag, value in zip(args, args[1:]):
+        if flag == "-isystem" and "libc" in Path(value).parts:
+            flags.append(f"-isystem{value}")
+        elif flag == "-D" and value not in ("NDEBUG", "__CRT__NO_INLINE"):
+            flags.append(f"-D{value}")  # __CRT__NO_INLINE would turn isnan, isfinite, ... into support-library calls
+    if not any(f.startswith("-isystem") for f in flags):
+        raise BuildError(f"pcw fmu build: could not read the C library headers zig uses for {platform} from "
+                         f"'zig cc -###' (exit {proc.returncode}): {proc.stderr.strip()[-300:]}")
+    return tuple(flags)
 
 
 def available_platforms() -> list[str]:
@@ -200,6 +235,10 @@ Shared library (what `pcw fmu build` does for every shipped binary, from the FMU
        -o binaries/{'x86_64-darwin' if version == 3 else 'darwin64'}/{name}.dylib {listed}
     # Windows (MinGW or clang; a DLL exports only the __declspec(dllexport) FMI API)
     cc {' '.join(CFLAGS)} -shared -o binaries/{'x86_64-windows' if version == 3 else 'win64'}/{name}.dll {listed}
+    # Windows, as the shipped DLL: the UCRT alone, no C runtime startup (zig cc with MinGW-w64's headers; the
+    # -isystem folders and -D macros `zig cc -### -target x86_64-windows-gnu` shows, less __CRT__NO_INLINE)
+    zig cc -target x86_64-windows-gnu {' '.join(CFLAGS)} {' '.join(WINDOWS_UCRT_ONLY)} -isystem... -D... \\
+       -shared -o binaries/{'x86_64-windows' if version == 3 else 'win64'}/{name}.dll {listed} {' '.join(WINDOWS_LIBS)}
     # Windows, MSVC
     cl /O2 /fp:precise /LD /Fe:binaries\\{'x86_64-windows' if version == 3 else 'win64'}\\{name}.dll sources\\{name}_*.c
 
@@ -242,6 +281,26 @@ def _stage(name: str, version: int, gen_dir: Path, prefix: str | None) -> dict[s
     return files
 
 
+def _compile_tree(name: str, staged: dict[int, dict[str, bytes]]) -> Path:
+    """The folder both FMI versions of ``name`` compile in: the union of their sources/ (every file of it the
+    same in both, or only in one), under a name of its content, flags and compiler. zig caches each object by
+    its source's path and content, so the units FMI 2 and FMI 3 share compile once per platform, and a later
+    build of the same sources compiles nothing."""
+    sources: dict[str, bytes] = {}
+    for files in staged.values():
+        for arc, data in files.items():
+            if not arc.startswith("sources/") or arc in ("sources/README.md", "sources/buildDescription.xml"):
+                continue
+            if sources.setdefault(arc, data) != data:
+                raise BuildError(f"pcw fmu build: {name}: {arc} differs between FMI 2 and FMI 3")
+    digest = hashlib.sha256(repr((sorted((k, hashlib.sha256(v).hexdigest()) for k, v in sources.items()),
+                                  CFLAGS, EXPORTS_MAP, WINDOWS_UCRT_ONLY, WINDOWS_LIBS,
+                                  _zig_version())).encode()).hexdigest()[:20]
+    tree = stage_root() / f"{name}-{digest}"
+    _write_tree(tree, sources)
+    return tree
+
+
 def _write_tree(root: Path, files: dict[str, bytes]) -> None:
     for arc, data in files.items():
         path = root / arc
@@ -253,12 +312,15 @@ def _write_tree(root: Path, files: dict[str, bytes]) -> None:
 def _zig_binary(zig: list[str], platform: str, name: str, version: int, tree: Path) -> tuple[str, Path]:
     target, dir2, dir3, ext = PLATFORMS[platform]
     folder = dir2 if version == 2 else dir3
-    out = tree / "binaries" / folder / f"{name}{ext}"
+    out = tree / "binaries" / f"fmi{version}" / folder / f"{name}{ext}"
     out.parent.mkdir(parents=True, exist_ok=True)
     wrappers = [f"sources/{wrapper_name(name, u)}" for u in units(name, version, FMU_SRC)]
     cmd = [*zig, "cc", "-target", target, *CFLAGS, *link_flags(platform), "-o", str(out), *wrappers]
     if platform.endswith("linux"):
         cmd.append("-lm")
+    elif platform.endswith("windows"):
+        cmd[len(zig) + 3:len(zig) + 3] = [*WINDOWS_UCRT_ONLY, *libc_headers(platform)]
+        cmd.extend(WINDOWS_LIBS)
     # The staged tree is named by its sources, flags and compiler: a binary it already holds (marked as
     # finished) is that build's, so a rebuild of unchanged sources runs no compiler at all.
     done = out.with_name(out.name + ".built")
@@ -355,16 +417,11 @@ def _build_fmus(out_dir, *, build_dir=None, models=None, platforms=None, quiet=T
                                                    _stage(name, version, gen_dir, None).items()
                                                    if k.startswith("sources/src/")})
         prefix = prefix_header(name, _cached_symbols(name, work))
-        for version in (2, 3):
-            files = _stage(name, version, gen_dir, prefix)
-            # Staged under a name of its sources' content: the same sources compile in the same folder, so zig's
-            # cache (keyed by file paths and contents) serves every later build of them.
-            digest = hashlib.sha256(repr((sorted((k, hashlib.sha256(v).hexdigest()) for k, v in files.items()),
-                                          CFLAGS, EXPORTS_MAP, _zig_version())).encode()).hexdigest()[:20]
+        staged = {version: _stage(name, version, gen_dir, prefix) for version in (2, 3)}
+        tree = _compile_tree(name, staged)
+        for version, files in staged.items():
             files["modelDescription.xml"] = (gen_dir / f"fmi{version}" / name / "modelDescription.xml").read_bytes()
             files["documentation/index.html"] = index_html(MODELS[name](), version, generation_date()).encode()
-            tree = stage_root() / f"{name}-fmi{version}-{digest}"
-            _write_tree(tree, files)
             for arc, lib in native.get((name, version), {}).items():
                 files[arc] = lib.read_bytes()
             targets = [p for p in platforms if p != "native" and not (version == 2 and PLATFORMS[p][1] is None)]

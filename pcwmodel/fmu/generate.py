@@ -12,7 +12,7 @@ from .describe import build_description, c_header, model_description_fmi2, model
 from .variables import MODELS, FmuModel
 
 # The C sources of every FMU, as they sit flat in the FMU's sources/ folder: (name, path in fmu_src/).
-FMI_LAYER = ("fmu_layer.c", "fmu_layer.h")
+FMI_LAYER = ("fmu_layer.c", "fmu_layer.h", "ucrt_stdio.c")  # ucrt_stdio.c: Windows, UCRT-only builds
 FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
                3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 CORE_SOURCES = ("linalg.c", "params.c", "kinematics.c", "multibody.c", "sensing.c", "plant.c", "pcw_internal.h",

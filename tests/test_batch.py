@@ -138,7 +138,8 @@ def hanging(job, progress):
 '''
 
 DRIVER = '''
-import sys
+import faulthandler, signal, sys
+faulthandler.register(signal.SIGUSR1, all_threads=True)  # the test asks for every thread's stack on a hang
 import pcwmodel.batch as batch
 import stub
 from pcwmodel.cli import main
@@ -173,7 +174,14 @@ def test_ctrl_c_in_demo_stops_the_workers_and_exits_130(tmp_path):
         assert len(started) == 2, proc.stderr.read() if proc.poll() is not None else "workers did not start"
         pids = [int(p.read_text()) for p in started]
         os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole foreground group
-        _, err = proc.communicate(timeout=HANG_GUARD_S)
+        try:
+            _, err = proc.communicate(timeout=HANG_GUARD_S)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGUSR1)  # where it hangs: every thread's stack, on its stderr
+            time.sleep(2)
+            os.killpg(proc.pid, signal.SIGKILL)
+            _, err = proc.communicate()
+            pytest.fail(f"no exit {HANG_GUARD_S} s after SIGINT; the stacks:\n{err[-6000:]}")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

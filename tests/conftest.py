@@ -1,13 +1,14 @@
-import contextlib
 import json
 import os
-import shutil
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import shared_builds
 from pcwmodel import Robot
 
 
@@ -39,58 +40,28 @@ def _shared_root(tmp_path_factory) -> Path:
     return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
 
-@contextlib.contextmanager
-def _file_lock(path: Path):
-    """An exclusive flock on ``path`` across the session's processes (released when the holder ends)."""
-    import fcntl
-
-    with open(path, "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 @pytest.fixture(scope="session")
 def session_once(tmp_path_factory):
     """``session_once(name, make)`` -> a folder filled by ``make(folder)`` once per test session, whichever xdist
     worker asks first; the others wait for it on a file lock and then use the same folder. A ``make`` that fails
     leaves no folder behind (the next asker tries again). The tests only read these folders."""
+    root = _session_once_root(tmp_path_factory)
+    return lambda name, make: shared_builds.once(root, name, make)
+
+
+def _session_once_root(tmp_path_factory) -> Path:
     root = _shared_root(tmp_path_factory) / "session-once"
     root.mkdir(exist_ok=True)
-
-    def get(name: str, make) -> Path:
-        folder = root / name
-        with _file_lock(root / f"{name}.lock"):
-            if not (folder / ".complete").is_file():
-                if folder.exists():
-                    shutil.rmtree(folder)
-                folder.mkdir()
-                try:
-                    make(folder)
-                except BaseException:
-                    shutil.rmtree(folder, ignore_errors=True)
-                    raise
-                (folder / ".complete").write_text("")
-        return folder
-
-    return get
+    return root
 
 
 @pytest.fixture(scope="session")
 def shared_fmus(session_once):
     """``shared_fmus(name, **build_fmus_options)`` -> (folder, paths as build_fmus returns them): each set of FMUs
     built once per test session (session_once); each test extracts what it runs into its own tmp_path."""
-    from pcwmodel.fmu import build as fmu_build
 
     def get(name: str, **options):
-        def make(folder):
-            paths = fmu_build.build_fmus(folder, **options)
-            (folder / "built.json").write_text(json.dumps({
-                "options": repr(options), "paths": [str(Path(p).relative_to(folder)) for p in paths]}))
-
-        folder = session_once(f"fmus-{name}", make)
+        folder = session_once(f"fmus-{name}", shared_builds.fmu_set_maker(options))
         recorded = json.loads((folder / "built.json").read_text())
         assert recorded["options"] == repr(options), f"shared FMU set {name!r} asked for with other options"
         return folder, [folder / p for p in recorded["paths"]]
@@ -98,11 +69,47 @@ def shared_fmus(session_once):
     return get
 
 
+# The FMU sets built in the background from the session's start, when a selected test needs them: the
+# cross-compile of every platform takes about a minute of wall time, which the tests that need no FMU fill.
+def _background_fmu_sets() -> dict:
+    """fixture -> (set name, build options): exactly what the fixture asks shared_fmus for."""
+    from pcw_hil import fmus
+
+    return {"default_fmus": ("default", {}),
+            "hil_fmus": ("hil", {"models": list(fmus.MODELS), "platforms": ["native"]})}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _background_fmu_builds(request, tmp_path_factory):
+    root = _session_once_root(tmp_path_factory)
+    needed = {f for item in request.session.items for f in getattr(item, "fixturenames", ())}
+    started = []
+    for fixture, (name, options) in _background_fmu_sets().items():
+        if fixture not in needed:
+            continue
+        try:  # one worker starts it
+            (root / f"fmus-{name}.background").open("x").close()
+        except FileExistsError:
+            continue
+        started.append(subprocess.Popen([sys.executable, str(Path(__file__).with_name("shared_builds.py")),
+                                         str(root), f"fmus-{name}", json.dumps(options)],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    yield
+    for proc in started:  # a session that ends first (-x, Ctrl-C) leaves no build behind; an unfinished set
+        if proc.poll() is None:  # has no .complete, so a later asker would build it again
+            proc.terminate()
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
 @pytest.fixture(scope="session")
 def default_fmus(shared_fmus):
     """The FMUs of ``pcw fmu build`` with its defaults (every platform this machine can build), once per
     session: (folder, the .fmu and .ssp paths)."""
-    return shared_fmus("default")
+    name, options = _background_fmu_sets()["default_fmus"]
+    return shared_fmus(name, **options)
 
 
 @pytest.fixture(scope="session")
@@ -111,7 +118,8 @@ def hil_fmus(shared_fmus):
     pcw_hil.fmus.ensure builds them (this machine's binaries)."""
     from pcw_hil import fmus
 
-    folder, _ = shared_fmus("hil", models=list(fmus.MODELS), platforms=["native"])
+    name, options = _background_fmu_sets()["hil_fmus"]
+    folder, _ = shared_fmus(name, **options)
     fmus.ensure(folder)  # every file the bench loads is there: nothing is built here
     return folder
 

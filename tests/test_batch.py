@@ -139,6 +139,9 @@ def hanging(job, progress):
 
 DRIVER = '''
 import faulthandler, signal, sys
+# A terminal's foreground job gets SIGINT at its default. A suite started as a shell's background job passes it
+# on ignored, and Python keeps an inherited SIG_IGN: the Ctrl-C below would never arrive. Set what a terminal gives.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 faulthandler.register(signal.SIGUSR1, all_threads=True)  # the test asks for every thread's stack on a hang
 import pcwmodel.batch as batch
 import stub

@@ -169,3 +169,8 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.xdist_group("wine"))
         elif any(name in COSTLY_MODULE_FIXTURES for name in getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.xdist_group(f"fixtures-of-{item.module.__name__}"))
+    # The modules that use the cross-compiled FMUs run last (whole, so their module fixtures are set up once):
+    # the background build started with the session (_background_fmu_builds) has finished by then, and no worker
+    # waits for it.
+    late = {item.module.__name__ for item in items if "default_fmus" in getattr(item, "fixturenames", ())}
+    items[:] = sorted(items, key=lambda item: item.module.__name__ in late)

@@ -125,6 +125,8 @@ def hil_fmus(shared_fmus):
 
 
 def pytest_configure(config):
+    config.addinivalue_line("markers", "fmu_build: the test builds FMUs itself; it runs after the session's "
+                                       "background FMU build (its stage trees are then compiled already)")
     config.addinivalue_line("markers", "slow: a long run (seconds of simulated closed loop on the Python reference, "
                                        "a build); deselect with -m 'not slow' for a quick pass")
 
@@ -155,22 +157,19 @@ def c_lib():
 
 # Under pytest-xdist (`pytest -n auto --dist loadgroup`, the Quickstart), the FMU- and HIL-building tests run
 # on every worker: each FMU set is built once per session (shared_fmus), and builds that share the stage cache
-# take its lock (pcwmodel.fmu.build.stage_lock). Two kinds of tests share one worker:
-# - the Wine tests (one Wine prefix, whose first use creates it);
-# - the tests that use a module's costly fixture (a run of the paper's pipeline, the Python reference's closed
-#   loop): spread over two workers, each worker would compute the fixture again.
-WINE_TESTS = ("test_windows_binaries_run_in_our_importer_under_wine",)
+# take its lock (pcwmodel.fmu.build.stage_lock). The tests that use a module's costly fixture (a run of the
+# paper's pipeline, the Python reference's closed loop) share one worker: spread over two, each worker would
+# compute the fixture again. (xdist sends such groups out first, largest first.)
 COSTLY_MODULE_FIXTURES = ("tiny_paper", "python_reference", "shuttle_runs")
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.name.startswith(WINE_TESTS):
-            item.add_marker(pytest.mark.xdist_group("wine"))
-        elif any(name in COSTLY_MODULE_FIXTURES for name in getattr(item, "fixturenames", ())):
+        if any(name in COSTLY_MODULE_FIXTURES for name in getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.xdist_group(f"fixtures-of-{item.module.__name__}"))
     # The modules that use the cross-compiled FMUs run last (whole, so their module fixtures are set up once):
     # the background build started with the session (_background_fmu_builds) has finished by then, and no worker
     # waits for it.
-    late = {item.module.__name__ for item in items if "default_fmus" in getattr(item, "fixturenames", ())}
+    late = {item.module.__name__ for item in items
+            if "default_fmus" in getattr(item, "fixturenames", ()) or item.get_closest_marker("fmu_build")}
     items[:] = sorted(items, key=lambda item: item.module.__name__ in late)

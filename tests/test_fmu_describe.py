@@ -14,6 +14,7 @@ from pcwmodel.fmu import build as fmu_build
 from pcwmodel.fmu.variables import MODELS
 
 NAMES = tuple(MODELS)
+pytestmark = pytest.mark.fmu_build  # builds FMUs itself: runs after the session's background FMU build
 
 
 @pytest.fixture(scope="module")

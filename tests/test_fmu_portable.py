@@ -88,12 +88,21 @@ def importers(session_once):
     return session_once("fmu-importers", make)
 
 
-def _wine() -> tuple[str, dict]:
-    wine = shutil.which("wine") or shutil.which("wine64")
-    if wine is None:
+@pytest.fixture(scope="module")
+def wine(session_once) -> tuple[str, dict]:
+    """(wine, its environment): a prefix kept beside the FMU build cache, created (wineboot) or brought up to
+    date once per test session before any test runs in it, so the Wine tests may run side by side."""
+    exe = shutil.which("wine") or shutil.which("wine64")
+    if exe is None:
         pytest.fail("Wine is not installed (Debian/Ubuntu: apt-get install wine wine64)")
     prefix = Path(fmu_build.stage_root()).parent / "wineprefix"
-    return wine, {**os.environ, "WINEPREFIX": str(prefix), "WINEDEBUG": "-all"}
+    env = {**os.environ, "WINEPREFIX": str(prefix), "WINEDEBUG": "-all"}
+
+    def make(_folder):
+        subprocess.run([exe, "wineboot", "--init"], env=env, check=True, capture_output=True, timeout=600)
+
+    session_once("wine-prefix", make)
+    return exe, env
 
 
 def _bits(stdout: str) -> list[str]:
@@ -109,13 +118,14 @@ def _outputs(stdout: str) -> str:
 
 
 @pytest.mark.parametrize("version", [2, 3])
-def test_windows_binaries_run_in_our_importer_under_wine_bit_for_bit_like_linux(built, importers, tmp_path, version):
+def test_windows_binaries_run_in_our_importer_under_wine_bit_for_bit_like_linux(built, importers, wine, tmp_path,
+                                                                               version):
     """PCWBase alone (held torques, 1 s), PCWBase + PCWController wired by the importer (1 s) and PCWSystem
     (10 s of the shuttle) on the win64 / x86_64-windows DLLs under Wine and on the Linux .so: every Real output
     after every communication step is the same bit pattern (the importer hashes them all, FNV-1a over the IEEE-754
     bits), and so is the final pose. Both builds compute sin, cos, exp, ... with the same musl code
     (fmu_src/core/pcw_libm.h), not their C runtime's, and the same unfused arithmetic (-ffp-contract=off)."""
-    wine, env = _wine()
+    wine, env = wine
     dirs = {n: _extract(built / f"fmi{version}" / f"{n}.fmu", tmp_path / n) for n in MODELS}
     cases = {"base": [str(dirs["PCWBase"]), str(version), "250", "0.004", *map(str, C_TAU)],
              "loop": ["--loop", str(dirs["PCWBase"]), str(dirs["PCWController"]), str(version), "250", "0.004"],

@@ -122,6 +122,7 @@ def soak(sim_s: float, ep: str, controllers=("k", "d1", "d2", "d2x"), workers: i
             wait_line(s, "READY")
         mcap = out_dir / "soak.mcap"
         recorder = subprocess.Popen(cli + ["telemetry", "record", "--out", str(mcap), "--endpoint", ep,
+                                           "--until-finished", str(len(controllers)),
                                            "--duration", str(20 + 4 * sim_s)], stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True, env=env, cwd=str(ROOT))
         procs.append(recorder)

@@ -244,3 +244,22 @@ def test_unsafe_configs_are_refused(cfg, match):
 def test_remote_endpoints_need_an_explicit_allow():
     cfg = zconfig.build("client", connect=["tcp/192.168.1.10:7447"])
     zconfig.check(cfg, allow_remote=True)
+
+
+def test_until_finished_waits_for_as_many_finished_runs_as_asked():
+    """--until-finished N: N runs finished, each complete (all its samples in) or past the grace after its end."""
+
+    class Receiver:
+        def __init__(self, complete):
+            self.complete = complete
+
+        def run_complete(self, robot):
+            return robot in self.complete
+
+    later = time.time() + 60
+    finished = {"r1": later, "r2": later}
+    assert not tools._finished(Receiver({"r1"}), finished, 2)
+    assert tools._finished(Receiver({"r1", "r2"}), finished, 2)
+    assert tools._finished(Receiver({"r1"}), finished, 1)
+    assert not tools._finished(Receiver({"r1", "r2"}), finished, 0)  # not asked for: never over
+    assert tools._finished(Receiver(set()), {"r1": time.time() - 1}, 1)  # complete or not, the grace is over

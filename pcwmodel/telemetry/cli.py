@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..argtypes import PORT, bounded, existing_file, non_negative_float, positive_float
+from ..argtypes import PORT, bounded, existing_file, non_negative_float, positive_float, positive_int
 from ..errors import InputError
 from . import config as zconfig
 
@@ -195,7 +195,9 @@ def add_commands(subparsers) -> None:
     p = tsub.add_parser("watch", help="live terminal view: rates, gaps, latest values")
     p.add_argument("--robot", default="*", help="robot name (default: every robot)")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--until-finished", action="store_true", help="stop when a run finishes")
+    p.add_argument("--until-finished", type=positive_int, nargs="?", const=1, default=0, metavar="N",
+                   help="stop when N runs have finished, each with all its samples (N default 1: a `pcw demo` "
+                        "of four controllers is four runs)")
     p.add_argument("--interval", type=positive_float, default=0.5, metavar="S",
                    help="screen refresh period (default 0.5)")
     _add_connection(p)
@@ -205,7 +207,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--out", required=True, help="run.mcap or run.csv (one CSV per stream: run.state.csv, ...)")
     p.add_argument("--robot", default="*", help="robot name (default: every robot)")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--until-finished", action="store_true", help="stop when a run finishes")
+    p.add_argument("--until-finished", type=positive_int, nargs="?", const=1, default=0, metavar="N",
+                   help="stop when N runs have finished, each with all its samples (N default 1: a `pcw demo` "
+                        "of four controllers is four runs)")
     _add_connection(p)
     p.set_defaults(func=cmd_record, command="telemetry record")
 

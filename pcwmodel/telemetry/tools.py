@@ -371,9 +371,11 @@ def watch_view(receiver: Receiver, now: float) -> str:
 FINISH_GRACE_S = 1.0   # after a run_finished, how long --until-finished waits for samples still on their way
 
 
-def _finished(receiver: Receiver, done_at: dict) -> bool:
-    """--until-finished: a run finished and its samples are all here (or the grace after its end passed)."""
-    return any(receiver.run_complete(robot) or time.time() > deadline for robot, deadline in done_at.items())
+def _finished(receiver: Receiver, done_at: dict, runs: int) -> bool:
+    """--until-finished N: N runs finished, each with its samples all here (or the grace after its end passed)."""
+    now = time.time()
+    return runs > 0 and sum(receiver.run_complete(robot) or now > deadline
+                            for robot, deadline in done_at.items()) >= runs
 
 
 def watch_line(receiver: Receiver, now: float) -> str:
@@ -428,8 +430,9 @@ def stop_on_sigint():
 
 
 def watch(receiver: Receiver, *, duration_s: float | None = None, interval_s: float = 0.5, out=None,
-          until_finished: bool = False) -> dict:
-    """Print the watch view every ``interval_s`` until ``duration_s`` (or Ctrl-C); returns the stats."""
+          until_finished: int = 0) -> dict:
+    """Print the watch view every ``interval_s`` until ``duration_s``, ``until_finished`` runs have finished
+    (True: one) or Ctrl-C; returns the stats."""
     out = out or sys.stdout
     tty = hasattr(out, "isatty") and out.isatty()
     start = time.time()
@@ -454,7 +457,7 @@ def _watch_loop(receiver, out, tty, start, duration_s, interval_s, until_finishe
             except queue.Empty:
                 if interrupted.is_set():   # everything that had arrived is counted
                     break
-            finished = _finished(receiver, done_at)
+            finished = _finished(receiver, done_at, int(until_finished))
             now = time.time()
             if now >= next_draw or finished:
                 # a terminal gets the screen, redrawn in place; a pipe or a log file one line per refresh
@@ -649,9 +652,10 @@ class CsvSink:
             handle.close()
 
 
-def record(receiver: Receiver, out: Path, *, duration_s: float | None = None, until_finished: bool = False,
+def record(receiver: Receiver, out: Path, *, duration_s: float | None = None, until_finished: int = 0,
            progress=None) -> dict:
-    """Record telemetry to ``out`` (``.mcap``, or ``.csv`` for per-stream CSV files) until done; the stats.
+    """Record telemetry to ``out`` (``.mcap``, or ``.csv`` for per-stream CSV files) until ``duration_s``,
+    ``until_finished`` runs have finished (True: one) or Ctrl-C; the stats.
 
     The receiver decodes (batches become samples). At the end, a run whose ``run_finished`` never arrived has
     its sample count asked from ``info``, so a missing tail is counted (``missing_seq`` names the samples).
@@ -690,7 +694,7 @@ def _record_loop(receiver, sink, infos, start, duration_s, until_finished, done_
             except queue.Empty:
                 if interrupted.is_set():   # everything that had arrived is written
                     break
-                finished = _finished(receiver, done_at)
+                finished = _finished(receiver, done_at, int(until_finished))
                 continue
             now, robot, stream_name, payload = item
             if robot not in infos:
@@ -701,7 +705,7 @@ def _record_loop(receiver, sink, infos, start, duration_s, until_finished, done_
             sink.write_payload(robot, stream_name, payload, now)
             if until_finished and stream_name == "faults" and payload["code"] == "run_finished":
                 done_at.setdefault(robot, time.time() + FINISH_GRACE_S)
-            finished = _finished(receiver, done_at)
+            finished = _finished(receiver, done_at, int(until_finished))
             if progress:
                 progress(sink.count)
     except KeyboardInterrupt:   # not on the main thread: Ctrl-C as an exception

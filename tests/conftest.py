@@ -69,8 +69,9 @@ def shared_fmus(session_once):
     return get
 
 
-# The FMU sets built in the background from the session's start, when a selected test needs them: the
-# cross-compile of every platform takes about a minute of wall time, which the tests that need no FMU fill.
+# The FMU sets and the Wine prefix made in the background from the session's start, when a selected test needs
+# them: the cross-compile of every platform takes about a minute of wall time and wineboot about 13 s, which the
+# tests that need neither fill.
 def _background_fmu_sets() -> dict:
     """fixture -> (set name, build options): exactly what the fixture asks shared_fmus for."""
     from pcw_hil import fmus
@@ -84,16 +85,17 @@ def _background_fmu_builds(request, tmp_path_factory):
     root = _session_once_root(tmp_path_factory)
     needed = {f for item in request.session.items for f in getattr(item, "fixturenames", ())}
     started = []
-    for fixture, (name, options) in _background_fmu_sets().items():
+    jobs = {fixture: [f"fmus-{name}", json.dumps(options)] for fixture, (name, options) in _background_fmu_sets().items()}
+    jobs["wine"] = ["wine-prefix"]  # tests/test_fmu_portable.py's fixture
+    for fixture, args in jobs.items():
         if fixture not in needed:
             continue
         try:  # one worker starts it
-            (root / f"fmus-{name}.background").open("x").close()
+            (root / f"{args[0]}.background").open("x").close()
         except FileExistsError:
             continue
         started.append(subprocess.Popen([sys.executable, str(Path(__file__).with_name("shared_builds.py")),
-                                         str(root), f"fmus-{name}", json.dumps(options)],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                                         str(root), *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     yield
     for proc in started:  # a session that ends first (-x, Ctrl-C) leaves no build behind; an unfinished set
         if proc.poll() is None:  # has no .complete, so a later asker would build it again

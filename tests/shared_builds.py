@@ -5,9 +5,10 @@ background start of the longest of them.
 asker builds, the others wait on the lock and then read the same folder; ``root/name/.complete`` marks a
 finished build, and a failed or killed one leaves no folder that looks finished.
 
-``python tests/shared_builds.py ROOT NAME OPTIONS`` builds the FMU set ``NAME`` (``build_fmus`` options as
-JSON) the same way, in a process of its own: conftest starts it when the session begins, so the cross-compile
-runs beside the tests that need no FMU instead of in front of the first test that does.
+``python tests/shared_builds.py ROOT NAME [OPTIONS]`` makes the FMU set ``NAME`` (``build_fmus`` options as
+JSON), or the Wine prefix (``wine-prefix``), the same way, in a process of its own: conftest starts these when
+the session begins, so the cross-compile and wineboot run beside the tests that need neither, instead of in
+front of the first test that does.
 """
 
 from __future__ import annotations
@@ -61,6 +62,26 @@ def fmu_set_maker(options: dict):
     return make
 
 
+def wine():
+    """(wine, its environment, ``make(folder)``): a prefix kept beside the FMU build cache; ``make`` creates it
+    (wineboot) or brings it up to date, or fails naming the missing package. None for wine where it is missing."""
+    import os
+    import subprocess
+
+    from pcwmodel.fmu import build as fmu_build
+
+    exe = shutil.which("wine") or shutil.which("wine64")
+    prefix = Path(fmu_build.stage_root()).parent / "wineprefix"
+    env = {**os.environ, "WINEPREFIX": str(prefix), "WINEDEBUG": "-all"}
+
+    def make(_folder: Path) -> None:
+        if exe is None:
+            raise RuntimeError("Wine is not installed (Debian/Ubuntu: apt-get install wine wine64)")
+        subprocess.run([exe, "wineboot", "--init"], env=env, check=True, capture_output=True, timeout=600)
+
+    return exe, env, make
+
+
 if __name__ == "__main__":
-    root, name, options = Path(sys.argv[1]), sys.argv[2], json.loads(sys.argv[3])
-    once(root, name, fmu_set_maker(options))
+    root, name = Path(sys.argv[1]), sys.argv[2]
+    once(root, name, wine()[2] if name == "wine-prefix" else fmu_set_maker(json.loads(sys.argv[3])))

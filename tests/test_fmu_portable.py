@@ -8,7 +8,6 @@ cross-compiled with another toolchain, Debian's MinGW-w64 GCC, and runs under De
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import struct
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import shared_builds
 from pcwmodel.fmu import build as fmu_build
 from pcwmodel.fmu.slave import Slave
 
@@ -90,17 +90,11 @@ def importers(session_once):
 
 @pytest.fixture(scope="module")
 def wine(session_once) -> tuple[str, dict]:
-    """(wine, its environment): a prefix kept beside the FMU build cache, created (wineboot) or brought up to
-    date once per test session before any test runs in it, so the Wine tests may run side by side."""
-    exe = shutil.which("wine") or shutil.which("wine64")
+    """(wine, its environment): the prefix is created or brought up to date once per test session
+    (tests/shared_builds.py) before any test runs in it, so the Wine tests may run side by side."""
+    exe, env, make = shared_builds.wine()
     if exe is None:
         pytest.fail("Wine is not installed (Debian/Ubuntu: apt-get install wine wine64)")
-    prefix = Path(fmu_build.stage_root()).parent / "wineprefix"
-    env = {**os.environ, "WINEPREFIX": str(prefix), "WINEDEBUG": "-all"}
-
-    def make(_folder):
-        subprocess.run([exe, "wineboot", "--init"], env=env, check=True, capture_output=True, timeout=600)
-
     session_once("wine-prefix", make)
     return exe, env
 

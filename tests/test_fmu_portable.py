@@ -194,9 +194,24 @@ def test_darwin_binaries_are_mach_o_dylibs_of_their_architecture(built, tmp_path
     for version, folders in ((2, ("darwin64",)), (3, ("x86_64-darwin", "aarch64-darwin"))):
         root = _extract(built / f"fmi{version}" / f"{name}.fmu", tmp_path / str(version))
         for folder in folders:
-            head = (root / "binaries" / folder / f"{name}.dylib").read_bytes()[:16]
-            magic, cputype, _, filetype = struct.unpack("<IiiI", head)
+            data = (root / "binaries" / folder / f"{name}.dylib").read_bytes()
+            magic, cputype, _, filetype = struct.unpack("<IiiI", data[:16])
             assert magic == 0xFEEDFACF and cputype == cpu[folder] and filetype == 6  # MH_DYLIB
+            assert f"@rpath/{name}.dylib\0".encode() in data  # its install name, not the folder it was built in
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_no_binary_records_the_folder_it_was_built_in(built, tmp_path, name):
+    """No debug information, no PDB record, no absolute install name: the same sources give the same bytes on
+    every machine (tests/test_fmu_describe.py builds twice in two stage caches and compares the archives)."""
+    stage = str(fmu_build.stage_root()).encode()
+    for version in (2, 3):
+        root = _extract(built / f"fmi{version}" / f"{name}.fmu", tmp_path / str(version))
+        binaries = [p for p in (root / "binaries").rglob("*") if p.is_file()]
+        assert len(binaries) == {2: 3, 3: 4}[version]
+        for lib in binaries:
+            data = lib.read_bytes()
+            assert stage not in data and b"pcw-omnibase" not in data and b".pdb" not in data, lib
 
 
 # --- source FMUs ---------------------------------------------------------------------------------------------

@@ -51,8 +51,9 @@ FMU_SRC = Path(__file__).resolve().parents[2] / "fmu_src"
 _FIXED_DATE = (2026, 1, 1, 0, 0, 0)  # zip timestamps: the same sources give the same archive
 
 # Compiler flags of every binary: C99, optimised, IEEE arithmetic without contraction (no fused multiply-add
-# on targets that have it, so every platform computes the same products and sums), hidden symbols.
-CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fvisibility=hidden", "-DNDEBUG")
+# on targets that have it, so every platform computes the same products and sums), hidden symbols, and no debug
+# information (zig cc emits DWARF by default: it tripled the size of a binary and recorded the build folder).
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fvisibility=hidden", "-DNDEBUG", "-g0")
 
 PLATFORMS = {
     # name: (zig target, FMI 2 folder, FMI 3 folder, library suffix)
@@ -232,13 +233,13 @@ Shared library (what `pcw fmu build` does for every shipped binary, from the FMU
        -o binaries/{PLATFORMS['x86_64-linux'][version == 3 and 2 or 1]}/{name}.so {listed} -lm
     # macOS
     cc {' '.join(CFLAGS)} -shared -Wl,-exported_symbols_list,sources/src/exports.txt \\
-       -o binaries/{'x86_64-darwin' if version == 3 else 'darwin64'}/{name}.dylib {listed}
+       -Wl,-install_name,@rpath/{name}.dylib -o binaries/{'x86_64-darwin' if version == 3 else 'darwin64'}/{name}.dylib {listed}
     # Windows (MinGW or clang; a DLL exports only the __declspec(dllexport) FMI API)
     cc {' '.join(CFLAGS)} -shared -o binaries/{'x86_64-windows' if version == 3 else 'win64'}/{name}.dll {listed}
     # Windows, as the shipped DLL: the UCRT alone, no C runtime startup (zig cc with MinGW-w64's headers; the
     # -isystem folders and -D macros `zig cc -### -target x86_64-windows-gnu` shows, less __CRT__NO_INLINE)
     zig cc -target x86_64-windows-gnu {' '.join(CFLAGS)} {' '.join(WINDOWS_UCRT_ONLY)} -isystem... -D... \\
-       -shared -o binaries/{'x86_64-windows' if version == 3 else 'win64'}/{name}.dll {listed} {' '.join(WINDOWS_LIBS)}
+       -shared -s -o binaries/{'x86_64-windows' if version == 3 else 'win64'}/{name}.dll {listed} {' '.join(WINDOWS_LIBS)}
     # Windows, MSVC
     cl /O2 /fp:precise /LD /Fe:binaries\\{'x86_64-windows' if version == 3 else 'win64'}\\{name}.dll sources\\{name}_*.c
 
@@ -316,19 +317,24 @@ def _zig_binary(zig: list[str], platform: str, name: str, version: int, tree: Pa
     out.parent.mkdir(parents=True, exist_ok=True)
     wrappers = [f"sources/{wrapper_name(name, u)}" for u in units(name, version, FMU_SRC)]
     cmd = [*zig, "cc", "-target", target, *CFLAGS, *link_flags(platform), "-o", str(out), *wrappers]
+    # No build folder may end up in a binary, so the same sources give the same bytes on every machine: a
+    # dylib's install name is its rpath name, not its output path; a DLL gets no PDB record (-s).
     if platform.endswith("linux"):
         cmd.append("-lm")
+    elif platform.endswith("darwin"):
+        cmd.append(f"-Wl,-install_name,@rpath/{name}{ext}")
     elif platform.endswith("windows"):
         cmd[len(zig) + 3:len(zig) + 3] = [*WINDOWS_UCRT_ONLY, *libc_headers(platform)]
-        cmd.extend(WINDOWS_LIBS)
-    # The staged tree is named by its sources, flags and compiler: a binary it already holds (marked as
-    # finished) is that build's, so a rebuild of unchanged sources runs no compiler at all.
+        cmd.extend([*WINDOWS_LIBS, "-s"])
+    # The staged tree is named by its sources, flags and compiler: a binary it already holds, marked as finished
+    # by this very command, is that build's, so a rebuild of unchanged sources runs no compiler at all.
     done = out.with_name(out.name + ".built")
-    if done.is_file() and out.is_file():
+    command = " ".join(cmd[len(zig):]) + "\n"
+    if done.is_file() and out.is_file() and done.read_text() == command:
         return f"binaries/{folder}/{name}{ext}", out
     done.unlink(missing_ok=True)
     _run(cmd, f"{name} (FMI {version}) for {platform}", cwd=tree)
-    done.write_text(" ".join(cmd[len(zig):]) + "\n")
+    done.write_text(command)
     for extra in out.parent.glob(f"{name}.*"):  # zig's import library and debug database stay out of the FMU
         if extra.suffix in (".lib", ".pdb"):
             extra.unlink()

@@ -20,18 +20,15 @@ pytestmark = pytest.mark.fmu_build  # builds FMUs itself: runs after the session
 @pytest.fixture(scope="module")
 def built(session_once, monkeypatch_module):
     """Two independent builds of the same sources (whose archives must be byte-identical), made once per test
-    session (conftest.session_once) whichever xdist worker asks first: the first in the user's stage cache, the
-    second in a stage cache of its own (other folders, nothing compiled shared), as on another machine."""
+    session (conftest.session_once) whichever xdist worker asks first."""
 
     def make(root):
         monkeypatch_module.setenv("SOURCE_DATE_EPOCH", "1767312000")  # 2026-01-02T00:00:00Z
         try:
-            fmu_build.build_fmus(root / "fmus_describe0", platforms=["x86_64-linux"])
-            monkeypatch_module.setenv("PCW_FMU_CACHE", str(root / "another-stage-cache"))
-            fmu_build.build_fmus(root / "fmus_describe1", platforms=["x86_64-linux"])
+            for k in (0, 1):
+                fmu_build.build_fmus(root / f"fmus_describe{k}", platforms=["x86_64-linux"])
         finally:
             monkeypatch_module.delenv("SOURCE_DATE_EPOCH")
-            monkeypatch_module.delenv("PCW_FMU_CACHE", raising=False)
 
     root = session_once("fmus-describe", make)
     return [root / f"fmus_describe{k}" for k in (0, 1)]

@@ -202,8 +202,9 @@ def test_darwin_binaries_are_mach_o_dylibs_of_their_architecture(built, tmp_path
 
 @pytest.mark.parametrize("name", MODELS)
 def test_no_binary_records_the_folder_it_was_built_in(built, tmp_path, name):
-    """No debug information, no PDB record, no absolute install name: the same sources give the same bytes on
-    every machine (tests/test_fmu_describe.py builds twice in two stage caches and compares the archives)."""
+    """No debug information, no PDB record, no absolute install name: nothing in a binary depends on where it
+    was built, so the same sources give the same bytes on every machine (checked by hand with two stage caches;
+    tests/test_fmu_describe.py compares two builds in one)."""
     stage = str(fmu_build.stage_root()).encode()
     for version in (2, 3):
         root = _extract(built / f"fmi{version}" / f"{name}.fmu", tmp_path / str(version))

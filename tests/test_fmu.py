@@ -827,3 +827,17 @@ def test_every_robot_field_reaches_the_plant(fmus, torques, load_model):
     np.testing.assert_array_equal(slave.get("encoder"), plant.encoder_counts(state))
     assert np.abs(torques[:220]).max() > robot.torque_limit  # the lower limit saturated some torques
     slave.free()
+
+
+def test_symbol_listing_skips_only_the_fmi3_files_that_compile_like_their_fmi2_twins(tmp_path):
+    """A file is listed once for both versions only if it is the same in both trees and includes, directly or
+    through a header, no file that differs between them."""
+    files = {"same.c": (b'#include "ok.h"\n', b'#include "ok.h"\n'), "ok.h": (b"int a;\n", b"int a;\n"),
+             "via.c": (b'#include "wrap.h"\n', b'#include "wrap.h"\n'), "wrap.h": (b'#include "v.h"\n',) * 2,
+             "v.h": (b"#define V 2\n", b"#define V 3\n"), "fmi2.c": (b"int f2;\n", None), "fmi3.c": (None, b"int f3;\n")}
+    for name, texts in files.items():
+        for version, text in zip((2, 3), texts):
+            if text is not None:
+                (tmp_path / f"fmi{version}").mkdir(exist_ok=True)
+                (tmp_path / f"fmi{version}" / name).write_bytes(text)
+    assert fmu_build._same_in_both_versions(tmp_path) == {"same.c", "ok.h"}

@@ -170,6 +170,22 @@ def _zip(fmu: Path, files: dict[str, bytes]) -> None:
 
 
 # --- the internal symbols of a model, prefixed per model --------------------------------------------------------
+def _same_in_both_versions(work: Path) -> set[str]:
+    """The files of the FMI 2 and FMI 3 trees that compile alike: the same bytes in both, and no #include of a
+    file that differs between them, directly or through another header."""
+    trees = [work / "fmi2", work / "fmi3"]
+    names = {p.name for tree in trees for p in tree.iterdir() if p.suffix in (".c", ".h")}
+    text = {n: [(t / n).read_bytes() if (t / n).is_file() else None for t in trees] for n in names}
+    differs = {n for n, (a, b) in text.items() if a != b}
+    includes = {n: set(re.findall(rb'#\s*include\s*"([^"]+)"', a or b or b"")) for n, (a, b) in text.items()}
+    changed = True
+    while changed:
+        tainted = {n for n, inc in includes.items() if n not in differs and {i.decode() for i in inc} & differs}
+        changed = bool(tainted)
+        differs |= tainted
+    return names - differs
+
+
 def _external_symbols(name: str, work: Path) -> list[str]:
     """Every external symbol the model's translation units define (compiled once here, read with nm), except
     the FMI API: the names its prefix header renames."""
@@ -179,9 +195,12 @@ def _external_symbols(name: str, work: Path) -> list[str]:
         raise BuildError("pcw fmu build: nm and a C compiler are needed to list the internal symbols: install "
                          "them (Debian/Ubuntu: apt-get install gcc binutils)")
     found: set[str] = set()
+    same = _same_in_both_versions(work)
     for version in (2, 3):
         src = work / f"fmi{version}"
         for unit in units(name, version, FMU_SRC):
+            if version == 3 and unit in same:
+                continue  # compiled from the same text with the same headers for FMI 2: the same symbols
             obj = src / (unit + ".o")
             _run([cc, "-std=c99", "-c", "-O0", "-w", "-o", str(obj), str(src / unit)], f"{name}: listing {unit}")
             out = subprocess.run([nm, "-g", "--defined-only", "-P", str(obj)], capture_output=True, text=True,

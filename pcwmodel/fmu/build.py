@@ -70,6 +70,7 @@ GLIBC_FLOOR = (2, 17)
 # inline in the UCRT's headers, come from the FMU's own fmi/ucrt_stdio.c (compiled under PCW_UCRT_ONLY).
 WINDOWS_UCRT_ONLY = ("-nostdlib", "-rtlib=compiler-rt", "-DPCW_UCRT_ONLY", "-Wl,--no-entry")
 WINDOWS_LIBS = ("-lucrtbase",)
+NO_COMPILER_RT = ("-rtlib=none",)
 
 
 class BuildError(PcwError):
@@ -338,10 +339,14 @@ def _zig_binary(zig: list[str], platform: str, name: str, version: int, tree: Pa
     cmd = [*zig, "cc", "-target", target, *CFLAGS, *link_flags(platform), "-o", str(out), *wrappers]
     # No build folder may end up in a binary, so the same sources give the same bytes on every machine: a
     # dylib's install name is its rpath name, not its output path; a DLL gets no PDB record (-s).
+    # compiler-rt: only the DLLs call into it (___chkstk_ms, the stack probe of large frames). The Linux and
+    # macOS binaries are the same without it (byte for byte on Linux, the same code and symbols on macOS), so
+    # zig does not build it for them; a builtin the code ever comes to need fails their link (-z defs on
+    # Linux; Apple's linker refuses undefined symbols by default) instead of failing at load time.
     if platform.endswith("linux"):
-        cmd.append("-lm")
+        cmd.extend(["-lm", *NO_COMPILER_RT, "-Wl,-z,defs"])
     elif platform.endswith("darwin"):
-        cmd.append(f"-Wl,-install_name,@rpath/{name}{ext}")
+        cmd.extend([f"-Wl,-install_name,@rpath/{name}{ext}", *NO_COMPILER_RT])
     elif platform.endswith("windows"):
         cmd[len(zig) + 3:len(zig) + 3] = [*WINDOWS_UCRT_ONLY, *libc_headers(platform)]
         cmd.extend([*WINDOWS_LIBS, "-s"])

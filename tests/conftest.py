@@ -70,7 +70,7 @@ def shared_fmus(session_once):
 
 
 # The FMU sets and the Wine prefix made in the background from the session's start, when a selected test needs
-# them: the cross-compile of every platform takes about a minute of wall time and wineboot about 13 s, which the
+# them: the cross-compile of every platform takes about 30 s of wall time and wineboot about 13 s, which the
 # tests that need neither fill.
 def _background_fmu_sets() -> dict:
     """fixture -> (set name, build options): exactly what the fixture asks shared_fmus for."""

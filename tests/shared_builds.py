@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
@@ -65,9 +67,6 @@ def fmu_set_maker(options: dict):
 def wine():
     """(wine, its environment, ``make(folder)``): a prefix kept beside the FMU build cache; ``make`` creates it
     (wineboot) or brings it up to date, or fails naming the missing package. None for wine where it is missing."""
-    import os
-    import subprocess
-
     from pcwmodel.fmu import build as fmu_build
 
     exe = shutil.which("wine") or shutil.which("wine64")

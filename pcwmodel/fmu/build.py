@@ -18,9 +18,11 @@ native            this machine's         this machine's               CMake and 
 The cross compiler is the ``ziglang`` package from PyPI (clang, lld and the C libraries of every target in one
 wheel, no SDK to install): one toolchain builds all four from this Linux machine, links the Linux binary against
 glibc 2.17's symbol versions (so it loads on RHEL 7/8/9 and Ubuntu 18.04+), and is installed by pip like every
-other dependency. The Windows DLLs link the Universal C Runtime (ucrtbase.dll) and nothing else: no C runtime
-startup code, no MinGW-w64 support library (``WINDOWS_UCRT_ONLY``). That keeps the host process free of a second
-runtime, and spares each machine's first build zig's compilation of the MinGW-w64 runtime (about 85 CPU-seconds). Without it only ``native`` can be built; the default builds every platform the machine can.
+other dependency. Without zig only ``native`` can be built; the default builds every platform the machine can.
+
+The Windows DLLs link the Universal C Runtime (ucrtbase.dll) and nothing else: no C runtime startup code, no
+MinGW-w64 support library (``WINDOWS_UCRT_ONLY``). That keeps the host process free of a second runtime, and
+spares each machine's first build zig's compilation of the MinGW-w64 runtime (about 85 CPU-seconds).
 
 Every binary is compiled from the very files shipped in ``sources/``, with the command that
 ``sources/README.md`` documents: the same sources, flags and symbol hiding a user gets.

@@ -99,14 +99,30 @@ def test_replay_is_paced_by_the_recorded_sim_time_and_says_it_is_a_replay(tmp_pa
     ep = endpoint()
     rx = tools.Receiver("*", endpoint=ep, role="router")
     try:
+        asked = {}
+
+        def ask_while_it_runs(sent, total):
+            # Asked from the replay's own loop once its first message is out, so the replay is running whatever
+            # the machine's load; a get that reaches the router before the queryable's declaration has no
+            # reply, so it is asked again until answered or 10 s have passed.
+            if sent != 1:
+                return
+            deadline = time.perf_counter() + 10.0
+            while "info" not in asked and time.perf_counter() < deadline:
+                reply = rx.info("r1", 1.0)
+                if reply is not None:
+                    asked["info"] = reply
+                else:
+                    time.sleep(0.05)
+
         t0 = time.perf_counter()
         replayed = {}
         player = threading.Thread(target=lambda: replayed.update(tools.replay(out, endpoint=ep, role="client",
-                                                                              speed=1.0)))
+                                                                              speed=1.0,
+                                                                              progress=ask_while_it_runs)))
         player.start()
-        time.sleep(0.25)
-        info = rx.info("r1", 1.0)          # asked while the replay runs
-        player.join(15)
+        player.join(30)
+        info = asked.get("info")
         took = time.perf_counter() - t0
         got = []
         while len(got) < 100:
